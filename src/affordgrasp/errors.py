@@ -1,0 +1,47 @@
+"""Error types. Anything derived from :class:`AffordGraspError` is a user-facing
+problem: the CLI prints its message on one line and exits with code 2, the
+HTTP service answers 4xx."""
+
+
+class AffordGraspError(Exception):
+    """Base class of errors caused by input, configuration or an external service."""
+
+
+class InputError(AffordGraspError, ValueError):
+    """Bad input: wrong shapes, NaN or zero depth, missing intrinsics, empty masks, ..."""
+
+
+class ConfigError(AffordGraspError, ValueError):
+    """An unknown backend name or an invalid configuration field."""
+
+
+class MissingExtraError(AffordGraspError, ImportError):
+    """An optional dependency is not installed."""
+
+    def __init__(self, extra: str, package: str, hint: str | None = None):
+        msg = hint or f"this feature needs the '{extra}' extra: pip install 'affordgrasp[{extra}]' (missing {package})"
+        super().__init__(msg)
+        self.extra = extra
+        self.package = package
+
+
+class ReasonerError(AffordGraspError, RuntimeError):
+    """The reasoner could not produce a valid answer (refusal, timeout, malformed reply, HTTP error)."""
+
+
+class GroundingError(AffordGraspError, RuntimeError):
+    """The object or part could not be found in the image."""
+
+
+class GraspError(AffordGraspError, RuntimeError):
+    """No grasp could be generated or selected."""
+
+
+def require(module: str, extra: str, package: str | None = None):
+    """Import an optional module or raise :class:`MissingExtraError` naming the extra."""
+    import importlib
+
+    try:
+        return importlib.import_module(module)
+    except ImportError:
+        raise MissingExtraError(extra, package or module) from None
