@@ -1,0 +1,122 @@
+"""Mask grounder: the user supplies the object and/or part mask.
+
+Masks are (H, W) arrays or image files (PNG, any format Pillow reads, or
+``.npy``); any nonzero pixel counts as inside. A single mask (``mask=`` or
+only one of ``object_mask`` / ``part_mask``) serves as both the object and the
+part mask. Masks given per call in ``context`` (keys ``mask``,
+``object_mask``, ``part_mask``) take precedence over the constructor's.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from ..errors import InputError
+from ..types import Affordance, Grounding, Observation
+
+MaskLike = np.ndarray | str | Path
+
+
+def load_mask(source: MaskLike, what: str = "mask") -> np.ndarray:
+    """An (H, W) bool mask from an array or an image / ``.npy`` file (nonzero = inside).
+
+    For colour images a pixel is inside when any colour channel is nonzero
+    (an alpha channel is ignored)."""
+    if isinstance(source, (str, Path)):
+        path = Path(source)
+        if not path.is_file():
+            raise InputError(f"{what} file not found: {path}")
+        if path.suffix.lower() == ".npy":
+            try:
+                arr = np.load(path, allow_pickle=False)
+            except (OSError, ValueError) as e:
+                raise InputError(f"{what} file {path} is not a readable .npy array: {e}") from None
+        else:
+            from PIL import Image, UnidentifiedImageError
+
+            try:
+                with Image.open(path) as im:
+                    arr = np.asarray(im)
+            except (OSError, UnidentifiedImageError) as e:
+                raise InputError(f"{what} file {path} is not a readable image: {e}") from None
+    else:
+        arr = np.asarray(source)
+    if arr.ndim == 3 and arr.shape[2] in (2, 4):  # LA / RGBA: drop alpha
+        arr = arr[..., :-1]
+    if arr.ndim == 3:
+        arr = np.any(arr != 0, axis=2)
+    if arr.ndim != 2:
+        raise InputError(f"{what} must be a 2-D (H, W) mask, got shape {arr.shape}")
+    if arr.dtype.kind == "f":
+        arr = np.nan_to_num(arr, nan=0.0)
+    return arr != 0
+
+
+def _check(mask: np.ndarray, observation: Observation, what: str) -> None:
+    h, w = observation.depth_m.shape
+    if mask.shape != (h, w):
+        raise InputError(f"{what} is {mask.shape[1]}x{mask.shape[0]} but the image is {w}x{h} (W x H)")
+    if not mask.any():
+        raise InputError(f"{what} is empty (no nonzero pixel)")
+    if not (mask & observation.valid_depth).any():
+        raise InputError(f"{what} covers no valid depth (all its pixels have zero or NaN depth)")
+
+
+class MaskGrounder:
+    """Grounding from user masks.
+
+    Args:
+        mask: one mask used as both object and part mask.
+        object_mask: the object's mask (its box becomes the object box).
+        part_mask: the part to grasp; defaults to the object mask.
+
+    Each is an (H, W) array or a file path. Scores are 1.0 for the given
+    masks plus ``object_pixels`` / ``part_pixels`` counts.
+    """
+
+    name = "mask"
+
+    def __init__(self, mask: MaskLike | None = None, object_mask: MaskLike | None = None,
+                 part_mask: MaskLike | None = None) -> None:
+        if mask is not None and (object_mask is not None or part_mask is not None):
+            raise InputError("give either one mask or object/part masks, not both")
+        if mask is not None:
+            self._object, self._part = load_mask(mask, "mask"), None
+        else:
+            self._object = None if object_mask is None else load_mask(object_mask, "object mask")
+            self._part = None if part_mask is None else load_mask(part_mask, "part mask")
+
+    def ground(self, observation: Observation, affordance: Affordance,
+               context: dict[str, Any] | None = None) -> Grounding:
+        ctx = context or {}
+        obj, part = self._object, self._part
+        if any(ctx.get(k) is not None for k in ("mask", "object_mask", "part_mask")):
+            if ctx.get("mask") is not None:
+                obj, part = load_mask(ctx["mask"], "mask"), None
+            else:
+                obj = None if ctx.get("object_mask") is None else load_mask(ctx["object_mask"], "object mask")
+                part = None if ctx.get("part_mask") is None else load_mask(ctx["part_mask"], "part mask")
+        if obj is None and part is None:
+            raise InputError("the mask grounder needs a mask: give --mask, or --object-mask and/or --part-mask")
+        single = obj is None or part is None
+        if obj is None:
+            obj = part
+        if part is None:
+            part = obj
+        _check(obj, observation, "mask" if single else "object mask")
+        if not single:
+            _check(part, observation, "part mask")
+        label = affordance.object if affordance is not None else ""
+        part_label = affordance.part if affordance is not None else ""
+        return Grounding(
+            object_box_xyxy=Grounding.box_from_mask(obj),
+            object_mask=obj.copy(),
+            part_mask=part.copy(),
+            scores={"object": 1.0, "part": 1.0, "object_pixels": float(obj.sum()),
+                    "part_pixels": float(part.sum())},
+            object_label=f"{label} (user mask)",
+            part_label=f"{part_label} (user mask)" if not single else f"{part_label} (user mask = object mask)",
+        )
