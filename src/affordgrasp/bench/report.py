@@ -1,0 +1,380 @@
+"""Aggregate benchmark episodes into ``summary.json``, ``report.md`` and ``gsr.png``.
+
+Everything except the ``timings_ms`` and ``meta`` blocks of a summary is a deterministic
+function of the episode records of the requested specs (canonical order, no dependence on
+completion order), so an interrupted and resumed run summarises exactly like an
+uninterrupted one: compare with :func:`summary_without_timings`.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+from collections.abc import Iterable, Mapping, Sequence
+from pathlib import Path
+from typing import Any
+
+from .reference import PAPER_NAMES, REPORTED_AVG, REPORTED_GSR, RUNS_PER_CELL
+from .spec import METHODS, PAPER_OBJECTS, SETTINGS, EpisodeSpec, canonical_order, key_of
+
+SCHEMA_VERSION = 1
+#: Blocks of a summary that depend on machine speed or the invocation, not on the outcomes.
+NONDETERMINISTIC_BLOCKS = ("timings_ms", "meta")
+FAILURE_REASONS = ("no_object", "wrong_object", "no_grasp", "unreachable", "collision", "wrong_part",
+                   "slipped", "error")
+
+
+def _rate(num: int, den: int) -> float | None:
+    return round(num / den, 6) if den else None
+
+
+def _percentile(values: Sequence[float], q: float) -> float:
+    """Linear-interpolated percentile, ``q`` in [0, 100]."""
+    xs = sorted(values)
+    pos = (len(xs) - 1) * q / 100.0
+    lo, hi = math.floor(pos), math.ceil(pos)
+    return xs[lo] + (xs[hi] - xs[lo]) * (pos - lo)
+
+
+def _counts(recs: Sequence[Mapping[str, Any]]) -> dict[str, Any]:
+    n = len(recs)
+    succ = sum(bool(r.get("success")) for r in recs)
+    lifted = sum(bool(r.get("lifted")) for r in recs)
+    on_part = sum(bool(r.get("on_part")) for r in recs)
+    return {"executed": n, "successes": succ, "gsr": _rate(succ, n),
+            "lifted": lifted, "lift_rate": _rate(lifted, n),
+            "on_part": on_part, "on_part_rate": _rate(on_part, n)}
+
+
+def _failures(recs: Iterable[Mapping[str, Any]]) -> dict[str, int]:
+    counts: dict[str, int] = {}
+    for r in recs:
+        if not r.get("success"):
+            reason = r.get("failure") or "unknown"
+            counts[reason] = counts.get(reason, 0) + 1
+    order = canonical_order(counts, FAILURE_REASONS)
+    return {k: counts[k] for k in order}
+
+
+def _seed_ranges(seeds: Sequence[int]) -> str:
+    """``[0, 1, 2, 5]`` -> ``"0-2, 5"``."""
+    out, start, prev = [], None, None
+    for s in sorted(seeds):
+        if start is None:
+            start = prev = s
+        elif s == prev + 1:
+            prev = s
+        else:
+            out.append(f"{start}-{prev}" if prev != start else f"{start}")
+            start = prev = s
+    if start is not None:
+        out.append(f"{start}-{prev}" if prev != start else f"{start}")
+    return ", ".join(out)
+
+
+def summarise(records: Iterable[Mapping[str, Any]], specs: Sequence[EpisodeSpec],
+              meta: Mapping[str, Any] | None = None) -> dict[str, Any]:
+    """The summary of the episodes of ``specs`` found in ``records``.
+
+    Records whose key is not among the specs are ignored (an earlier, larger run in the
+    same folder); the first record of a key wins. GSR = successes / executed episodes
+    (an episode that errored counts as executed and failed). Per method x setting,
+    ``avg_gsr`` is the mean over objects of the per-object GSR (the paper's avg column)
+    and ``gsr`` the pooled rate.
+
+    Returns a JSON-ready dict: ``schema``, ``episodes`` (requested, executed, missing,
+    errors), ``methods``/``settings``/``objects``/``seeds`` (canonical order), ``results``
+    [method][setting] -> {objects: {obj: counts}, avg_gsr, counts..., failures},
+    ``backends``, ``timings_ms`` [method][stage] -> {n, p50, p95}, ``meta``.
+    """
+    wanted = {s.key(): s for s in specs}
+    by_key: dict[str, Mapping[str, Any]] = {}
+    for r in records:
+        k = key_of(r)
+        if k in wanted and k not in by_key:
+            by_key[k] = r
+    methods = canonical_order((s.method for s in specs), METHODS)
+    settings = canonical_order((s.setting for s in specs), SETTINGS)
+    objects = canonical_order((s.object for s in specs), PAPER_OBJECTS)
+    seeds = sorted({s.seed for s in specs})
+
+    cells: dict[tuple[str, str, str], list[Mapping[str, Any]]] = {}
+    for k in sorted(by_key):
+        s = wanted[k]
+        cells.setdefault((s.method, s.setting, s.object), []).append(by_key[k])
+    requested: dict[tuple[str, str], set[str]] = {}
+    for s in specs:
+        requested.setdefault((s.method, s.setting), set()).add(s.object)
+
+    results: dict[str, dict[str, Any]] = {}
+    for m in methods:
+        for st in settings:
+            objs = [o for o in objects if o in requested.get((m, st), ())]
+            if not objs:
+                continue
+            per_obj = {o: _counts(cells.get((m, st, o), [])) for o in objs}
+            pooled = [r for o in objs for r in cells.get((m, st, o), [])]
+            rates = [c["gsr"] for c in per_obj.values() if c["gsr"] is not None]
+            results.setdefault(m, {})[st] = {
+                "objects": per_obj,
+                "avg_gsr": round(sum(rates) / len(rates), 6) if rates else None,
+                **_counts(pooled),
+                "failures": _failures(pooled),
+            }
+
+    recs = [by_key[k] for k in sorted(by_key)]
+    backends: dict[str, list[str]] = {}
+    by_method: dict[str, dict[str, list[str]]] = {}
+    for r in recs:
+        m = wanted[key_of(r)].method
+        used = dict(r.get("backends") or {})
+        sel = (r.get("spec") or {}).get("backends", {}).get("selector")
+        if sel and "selector" not in used:
+            used["selector"] = sel
+        for stage, name in used.items():
+            if name is None:
+                continue
+            name = str(name)
+            for table in (backends.setdefault(stage, []), by_method.setdefault(m, {}).setdefault(stage, [])):
+                if name not in table:
+                    table.append(name)
+    for table in [backends, *by_method.values()]:
+        for stage in table:
+            table[stage].sort()
+    oracle = sorted(stage for stage, names in backends.items() if "oracle" in names)
+
+    timings: dict[str, dict[str, dict[str, float]]] = {}
+    for m in methods:
+        samples: dict[str, list[float]] = {}
+        for r in recs:
+            if wanted[key_of(r)].method != m:
+                continue
+            for stage, ms in (r.get("timings_ms") or {}).items():
+                if isinstance(ms, (int, float)) and not isinstance(ms, bool) and math.isfinite(ms):
+                    samples.setdefault(stage, []).append(float(ms))
+        if samples:
+            timings[m] = {stage: {"n": len(v), "p50": round(_percentile(v, 50), 3),
+                                  "p95": round(_percentile(v, 95), 3)} for stage, v in samples.items()}
+
+    return {
+        "schema": SCHEMA_VERSION,
+        "episodes": {
+            "requested": len(wanted),
+            "executed": len(by_key),
+            "missing": sorted(set(wanted) - set(by_key)),
+            "errors": sum(1 for r in recs if r.get("failure") == "error"),
+        },
+        "methods": methods,
+        "settings": settings,
+        "objects": objects,
+        "seeds": seeds,
+        "results": results,
+        "backends": {"used": backends, "by_method": {m: by_method[m] for m in methods if m in by_method},
+                     "oracle_stages": oracle},
+        "timings_ms": timings,
+        "meta": dict(meta or {}),
+    }
+
+
+def summary_without_timings(summary: Mapping[str, Any]) -> dict[str, Any]:
+    """The deterministic part of a summary: everything but ``timings_ms`` and ``meta``."""
+    return {k: v for k, v in summary.items() if k not in NONDETERMINISTIC_BLOCKS}
+
+
+def write_json_atomic(path: str | os.PathLike, data: Any) -> Path:
+    """Write JSON via a temporary file + rename, so a reader never sees half a file."""
+    path = Path(path)
+    tmp = path.with_name(path.name + ".tmp")
+    with open(tmp, "w", encoding="utf-8") as f:
+        json.dump(data, f, indent=2, allow_nan=False)
+        f.write("\n")
+        f.flush()
+        os.fsync(f.fileno())
+    os.replace(tmp, path)
+    return path
+
+
+# ----------------------------------------------------------------------------- report.md
+
+def _label(method: str) -> str:
+    return f"{method} (measured)"
+
+
+def _fmt(x: float | None) -> str:
+    return "-" if x is None else f"{x:.2f}"
+
+
+def _backends_line(summary: Mapping[str, Any]) -> str:
+    used = summary["backends"]["used"]
+    parts = []
+    for stage, title in (("reasoner", "reasoner"), ("grounder", "grounder"), ("grasp", "grasp generator"),
+                         ("selector", "selector")):
+        names = used.get(stage)
+        if not names:
+            continue
+        shown = [f"{n} (ORACLE: simulator ground truth)" if n == "oracle" else n for n in names]
+        parts.append(f"{title}: {', '.join(shown)}")
+    return "; ".join(parts) if parts else "(no episode recorded its backends)"
+
+
+def _gsr_table(summary: Mapping[str, Any], setting: str) -> list[str]:
+    objs = summary["objects"]
+    cols = objs + ["avg"]
+    lines = ["| method | " + " | ".join(cols) + " |", "|---" * (len(cols) + 1) + "|"]
+    n_cells = set()
+    for m in summary["methods"]:
+        cell = summary["results"].get(m, {}).get(setting)
+        if cell is None:
+            continue
+        vals = []
+        for o in objs:
+            c = cell["objects"].get(o)
+            vals.append("" if c is None else _fmt(c["gsr"]))
+            if c is not None:
+                n_cells.add(c["executed"])
+        lines.append(f"| {_label(m)} | " + " | ".join(vals) + f" | {_fmt(cell['avg_gsr'])} |")
+    notes = []
+    if n_cells:
+        n_txt = str(n_cells.pop()) if len(n_cells) == 1 else f"{min(n_cells)}-{max(n_cells)}"
+        notes.append(f"Measured: GSR = successes / executed episodes, {n_txt} episodes per cell; "
+                     "avg = mean of the per-object GSRs shown.")
+    ref = REPORTED_GSR.get(setting, {})
+    subset = [o for o in objs if o in PAPER_OBJECTS]
+    partial = len(subset) < len(PAPER_OBJECTS)
+    for m, row in ref.items():
+        vals = [_fmt(row.get(o)) for o in objs]
+        if partial:
+            shown = [row[o] for o in subset]
+            avg = f"{sum(shown) / len(shown):.2f}*" if shown else "-"
+        else:
+            avg = _fmt(REPORTED_AVG[setting][m])
+        lines.append(f"| {PAPER_NAMES[m]} (reported in the paper) | " + " | ".join(vals) + f" | {avg} |")
+    if ref:
+        notes.append(f"Rows marked \"reported in the paper\" are the AffordGrasp paper's numbers "
+                     f"({RUNS_PER_CELL} runs per cell, UR5 + Robotiq-85 in PyBullet), not measured here.")
+        if partial:
+            paper_avgs = ", ".join(f"{PAPER_NAMES[m]} {REPORTED_AVG[setting][m]:.2f}" for m in ref)
+            notes.append(f"\\* mean of the paper's values for the objects shown; its 7-object avg: {paper_avgs}.")
+    else:
+        notes.append("The paper reports no simulation rows for this setting.")
+    return lines + [""] + notes
+
+
+def render_report(summary: Mapping[str, Any]) -> str:
+    """``report.md`` as text."""
+    ep = summary["episodes"]
+    meta = summary.get("meta") or {}
+    out = ["# affordgrasp benchmark report", ""]
+    out.append(f"- backends: {_backends_line(summary)}")
+    if summary["backends"]["oracle_stages"]:
+        out.append(f"- oracle used for: {', '.join(summary['backends']['oracle_stages'])} "
+                   "(ground truth from the simulator; not available on a real robot)")
+    out.append(f"- episodes: {ep['executed']} executed of {ep['requested']} requested"
+               + (f", {len(ep['missing'])} missing" if ep["missing"] else "")
+               + (f", {ep['errors']} errored" if ep["errors"] else ""))
+    out.append(f"- methods: {', '.join(summary['methods'])}; settings: {', '.join(summary['settings'])}")
+    out.append(f"- seeds: {_seed_ranges(summary['seeds'])} (the same scenes for every method)")
+    if "wall_time_s" in meta:
+        out.append(f"- wall time: {meta['wall_time_s']:.1f} s"
+                   + (f" (this invocation; {meta['episodes_run']} episodes run)" if "episodes_run" in meta else ""))
+    if meta.get("command"):
+        out.append(f"- command: `{meta['command']}`")
+    if meta.get("versions"):
+        out.append("- versions: " + ", ".join(f"{k} {v}" for k, v in meta["versions"].items()))
+    out.append("")
+
+    for st in summary["settings"]:
+        out += [f"## Grasp success rate: {st}", ""] + _gsr_table(summary, st) + [""]
+
+    out += ["## Lift-only and on-part rates", "",
+            ("Lifted: the target rose >= 10 cm and stayed, whatever part was held. On part: both "
+             "fingers on the task part. Success needs both (and nothing else lifted)."), "",
+            "| method | setting | executed | GSR | lifted | on part |", "|---|---|---|---|---|---|"]
+    for m, per in summary["results"].items():
+        for st, c in per.items():
+            out.append(f"| {m} | {st} | {c['executed']} | {_fmt(c['gsr'])} | {_fmt(c['lift_rate'])} | "
+                       f"{_fmt(c['on_part_rate'])} |")
+    out.append("")
+
+    reasons = canonical_order({r for per in summary["results"].values() for c in per.values()
+                               for r in c["failures"]}, FAILURE_REASONS)
+    out += ["## Failure reasons (episodes)", ""]
+    if reasons:
+        out += ["| method | setting | " + " | ".join(reasons) + " |", "|---" * (len(reasons) + 2) + "|"]
+        for m, per in summary["results"].items():
+            for st, c in per.items():
+                out.append(f"| {m} | {st} | " + " | ".join(str(c["failures"].get(r, 0)) for r in reasons) + " |")
+    else:
+        out.append("No failures.")
+    out.append("")
+
+    out += ["## Stage timings (ms per episode, p50 / p95)", ""]
+    timings = summary.get("timings_ms") or {}
+    if timings:
+        out += ["| method | stage | n | p50 | p95 |", "|---|---|---|---|---|"]
+        for m, stages in timings.items():
+            for stage, t in stages.items():
+                out.append(f"| {m} | {stage} | {t['n']} | {t['p50']:.1f} | {t['p95']:.1f} |")
+    else:
+        out.append("No timings recorded.")
+    out.append("")
+    return "\n".join(out)
+
+
+# ----------------------------------------------------------------------------- gsr.png
+
+def plot_gsr(summary: Mapping[str, Any], path: str | os.PathLike) -> Path:
+    """Grouped bars of measured GSR per object (and avg) per method, one subplot per setting;
+    the paper's reported AffordGrasp values as black diamonds."""
+    import matplotlib
+    from matplotlib.figure import Figure  # no pyplot: renders with Agg, no global backend change
+
+    settings = summary["settings"] or ["single"]
+    objs = summary["objects"] + ["avg"]
+    methods = summary["methods"]
+    fig = Figure(figsize=(max(6.0, 1.1 * len(objs) + 2), 3.4 * len(settings)), layout="constrained")
+    axes = fig.subplots(len(settings), 1, squeeze=False)[:, 0]
+    width = 0.8 / max(1, len(methods))
+    colours = matplotlib.colormaps["tab10"]
+    for ax, st in zip(axes, settings):
+        for i, m in enumerate(methods):
+            cell = summary["results"].get(m, {}).get(st)
+            if cell is None:
+                continue
+            vals = [cell["objects"][o]["gsr"] if o in cell["objects"] else None for o in summary["objects"]]
+            vals.append(cell["avg_gsr"])
+            xs = [j - 0.4 + width * (i + 0.5) for j in range(len(objs))]
+            ax.bar([x for x, v in zip(xs, vals) if v is not None], [v for v in vals if v is not None],
+                   width=width * 0.95, color=colours(i % 10), label=f"{m} (measured)")
+        ref = REPORTED_GSR.get(st, {}).get("affordgrasp")
+        if ref:
+            pts = [(j, ref[o]) for j, o in enumerate(summary["objects"]) if o in ref]
+            if len(summary["objects"]) == len(PAPER_OBJECTS) and all(o in ref for o in summary["objects"]):
+                pts.append((len(objs) - 1, REPORTED_AVG[st]["affordgrasp"]))
+            elif pts:
+                pts.append((len(objs) - 1, sum(v for _, v in pts) / len(pts)))
+            ax.plot([p[0] for p in pts], [p[1] for p in pts], linestyle="none", marker="D", color="black",
+                    markersize=6, label="AffordGrasp (reported in the paper)")
+        ax.set_xticks(range(len(objs)), objs)
+        ax.set_ylim(0, 1.05)
+        ax.set_ylabel("GSR")
+        ax.set_title(f"{st}: grasp success rate per object")
+        ax.grid(axis="y", alpha=0.3)
+        ax.legend(fontsize=8, loc="upper left", bbox_to_anchor=(1.01, 1.0))
+    n = summary["episodes"]["executed"]
+    fig.suptitle(f"{_backends_line(summary).replace(' (ORACLE: simulator ground truth)', ' (oracle)')}"
+                 f" | {n} episodes, seeds {_seed_ranges(summary['seeds'])}", fontsize=8)
+    path = Path(path)
+    fig.savefig(path, dpi=110)
+    return path
+
+
+def write_report(summary: Mapping[str, Any], out_dir: str | os.PathLike) -> dict[str, Path]:
+    """Write ``report.md`` and ``gsr.png`` into ``out_dir``; returns their paths."""
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    md = out / "report.md"
+    md.write_text(render_report(summary), encoding="utf-8")
+    png = plot_gsr(summary, out / "gsr.png")
+    return {"report": md, "plot": png}
