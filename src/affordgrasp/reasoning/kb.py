@@ -1,0 +1,197 @@
+"""The affordance knowledge base and the instruction data set, both shipped as data.
+
+``data/knowledge_base.json``: per object category its aliases, parts (the
+simulator's links) with their affordance and part aliases, the part to hold for
+use (``task_part``) and typical uses as short phrases.
+
+``data/instructions.jsonl``: implicit instructions, one JSON object a line:
+``id``, ``instruction``, ``target`` (category), ``objects`` (candidate labels in
+view), ``answers`` (accepted ``{"object", "part"}`` pairs).
+"""
+
+from __future__ import annotations
+
+import json
+import re
+from dataclasses import dataclass
+from functools import lru_cache
+from importlib import resources
+from pathlib import Path
+from typing import Any
+
+from ..errors import InputError
+
+_WORD = re.compile(r"[a-z0-9']+")
+
+
+@dataclass(frozen=True)
+class Part:
+    name: str
+    affordance: str
+    aliases: tuple[str, ...]
+
+
+@dataclass(frozen=True)
+class Category:
+    """One object category of the knowledge base."""
+
+    name: str
+    aliases: tuple[str, ...]
+    description: str
+    parts: dict[str, Part]
+    task_part: str
+    uses: tuple[str, ...]
+    distractor: bool
+
+    def names(self) -> tuple[str, ...]:
+        """The category name and its aliases, normalised."""
+        return tuple(dict.fromkeys([normalise_label(self.name)] + [normalise_label(a) for a in self.aliases]))
+
+    def resolve_part(self, text: str) -> str | None:
+        """The part that ``text`` names (a part name or one of its aliases), else None."""
+        t = normalise_label(text)
+        for p in self.parts.values():
+            if t == p.name:
+                return p.name
+        for p in self.parts.values():
+            if t in (normalise_label(a) for a in p.aliases):
+                return p.name
+        return None
+
+
+class KnowledgeBase:
+    """Categories by name, with label normalisation (case, ``_``/``-``, aliases, plurals)."""
+
+    def __init__(self, categories: dict[str, Category]):
+        self.categories = categories
+        self._by_name: dict[str, str] = {}
+        for cat in categories.values():
+            for n in cat.names():
+                self._by_name.setdefault(n, cat.name)
+
+    def __contains__(self, name: str) -> bool:
+        return self.canonical(name) is not None
+
+    def __getitem__(self, name: str) -> Category:
+        c = self.canonical(name)
+        if c is None:
+            raise KeyError(name)
+        return self.categories[c]
+
+    def names(self, include_distractors: bool = True) -> list[str]:
+        return [c.name for c in self.categories.values() if include_distractors or not c.distractor]
+
+    def canonical(self, label: str) -> str | None:
+        """The category a free-text label names, by exact name/alias, a singular form or the
+        head noun ("kitchen knife" -> knife, "Wine_Glass" -> wine glass); None when unknown.
+        (The reasoner adds an embedding fallback on top of this.)"""
+        t = normalise_label(label)
+        if not t:
+            return None
+        if t in self._by_name:
+            return self._by_name[t]
+        for form in _singulars(t):
+            if form in self._by_name:
+                return self._by_name[form]
+        words = t.split()
+        for k in range(1, len(words)):  # longest known suffix: "red coffee mug" -> "coffee mug"
+            tail = " ".join(words[k:])
+            for form in (tail, *_singulars(tail)):
+                if form in self._by_name:
+                    return self._by_name[form]
+        return None
+
+
+def normalise_label(label: str) -> str:
+    """Lower case, ``_``/``-`` as spaces, articles dropped, single spaces."""
+    t = str(label).lower().replace("_", " ").replace("-", " ")
+    words = _WORD.findall(t)
+    while words and words[0] in ("a", "an", "the"):
+        words = words[1:]
+    return " ".join(words)
+
+
+def words_of(text: str) -> list[str]:
+    """Lower-case word tokens of ``text`` (hyphens and underscores split words)."""
+    return _WORD.findall(str(text).lower().replace("_", " ").replace("-", " "))
+
+
+def _singulars(t: str) -> list[str]:
+    out = []
+    if t.endswith("ves"):
+        out.append(t[:-3] + "fe")
+    if t.endswith("es"):
+        out.append(t[:-2])
+    if t.endswith("s"):
+        out.append(t[:-1])
+    return out
+
+
+def _data_path(name: str) -> Path:
+    return Path(str(resources.files("affordgrasp") / "data" / name))
+
+
+def parse_knowledge_base(doc: dict[str, Any]) -> KnowledgeBase:
+    """Build a :class:`KnowledgeBase` from the JSON document, checking its fields."""
+    cats = doc.get("categories")
+    if not isinstance(cats, dict) or not cats:
+        raise InputError("knowledge base: 'categories' must be a non-empty object")
+    out: dict[str, Category] = {}
+    for name, c in cats.items():
+        try:
+            parts = {p: Part(p, str(v["affordance"]), tuple(v.get("aliases", ()))) for p, v in c["parts"].items()}
+            cat = Category(name=name, aliases=tuple(c.get("aliases", ())), description=str(c.get("description", "")),
+                           parts=parts, task_part=str(c["task_part"]), uses=tuple(c["uses"]),
+                           distractor=bool(c.get("distractor", False)))
+        except (KeyError, TypeError, AttributeError) as e:
+            raise InputError(f"knowledge base: category {name!r} is malformed ({e})") from None
+        if cat.task_part not in parts:
+            raise InputError(f"knowledge base: category {name!r}: task_part {cat.task_part!r} is not one of its parts")
+        if not cat.uses:
+            raise InputError(f"knowledge base: category {name!r} has no uses")
+        out[name] = cat
+    return KnowledgeBase(out)
+
+
+@lru_cache(maxsize=4)
+def _load_kb_cached(path: str) -> KnowledgeBase:
+    try:
+        doc = json.loads(Path(path).read_text(encoding="utf-8"))
+    except (OSError, json.JSONDecodeError) as e:
+        raise InputError(f"cannot read knowledge base {path}: {e}") from None
+    return parse_knowledge_base(doc)
+
+
+def load_knowledge_base(path: str | Path | None = None) -> KnowledgeBase:
+    """The knowledge base (the shipped one when ``path`` is None); cached per path."""
+    return _load_kb_cached(str(path or _data_path("knowledge_base.json")))
+
+
+def load_instructions(path: str | Path | None = None, target: str | None = None,
+                      task_part_only: bool = False) -> list[dict[str, Any]]:
+    """The instruction data set as a list of dicts (the shipped one when ``path`` is None),
+    optionally only the lines whose ``target`` is the category ``target``. ``task_part_only``
+    drops the lines that ask for another part than the category's task part ("hand me the knife
+    by the blade"), for a benchmark that judges grasps on the task part."""
+    p = Path(path) if path else _data_path("instructions.jsonl")
+    rows: list[dict[str, Any]] = []
+    try:
+        lines = p.read_text(encoding="utf-8").splitlines()
+    except OSError as e:
+        raise InputError(f"cannot read instructions {p}: {e}") from None
+    for i, line in enumerate(lines, 1):
+        if not line.strip():
+            continue
+        try:
+            rows.append(json.loads(line))
+        except json.JSONDecodeError as e:
+            raise InputError(f"{p}:{i}: not JSON ({e.msg})") from None
+    if target is not None:
+        t = normalise_label(target)
+        rows = [r for r in rows if normalise_label(r.get("target", "")) == t]
+    if task_part_only:
+        kb = load_knowledge_base()
+        rows = [r for r in rows if r.get("target") in kb.categories and any(
+            isinstance(a, dict) and a.get("part") == kb.categories[r["target"]].task_part
+            and kb.canonical(str(a.get("object", ""))) == r["target"] for a in r.get("answers", []))]
+    return rows

@@ -1,0 +1,240 @@
+"""VLM reasoner over any OpenAI-compatible chat-completions endpoint with image input
+(GPT-4o as in the paper, or a local vLLM / Ollama / llama.cpp server).
+
+The request carries the paper's three-step prompt (``prompts.py``), the image as a
+PNG data URL and a strict ``json_schema`` response format. Every reply is validated;
+a JSON object inside prose or a code fence is accepted as a fallback. Failures
+(refusal, timeout, HTTP error, malformed reply) are retried a bounded number of
+times with exponential backoff, then raised as :class:`ReasonerError`.
+"""
+
+from __future__ import annotations
+
+import base64
+import io
+import json
+import os
+import re
+import time
+from collections.abc import Sequence
+from typing import Any
+
+import numpy as np
+
+from ..errors import ConfigError, InputError, ReasonerError, require
+from ..types import Affordance
+from . import prompts
+
+DEFAULT_MODEL = "gpt-4o"
+_REQUIRED = ("task", "object", "part", "affordance", "reasoning")
+_REFUSAL = re.compile(r"\b(i\s*(can ?not|can't|cannot|won't|am unable|'m unable|am not able|'m not able)|"
+                      r"i'?m sorry|sorry, but|as an ai)\b", re.IGNORECASE)
+_RETRYABLE_STATUS = {408, 409, 425, 429}
+
+
+class _BadReply(Exception):
+    """A reply that does not give a valid answer (retried)."""
+
+
+def _env(*names: str) -> str | None:
+    for n in names:
+        v = os.environ.get(n)
+        if v:
+            return v
+    return None
+
+
+def _norm(label: str) -> str:
+    return " ".join(str(label).lower().replace("_", " ").replace("-", " ").split())
+
+
+def encode_png_data_url(rgb: np.ndarray) -> str:
+    """``data:image/png;base64,...`` of an (H, W, 3) or (H, W) image, uint8 or float in [0, 1]."""
+    from PIL import Image
+
+    a = np.asarray(rgb)
+    if a.ndim not in (2, 3) or (a.ndim == 3 and a.shape[2] not in (3, 4)) or a.shape[0] == 0 or a.shape[1] == 0:
+        raise InputError(f"rgb must be an (H, W, 3) image, got shape {a.shape}")
+    if a.dtype != np.uint8:
+        if not np.issubdtype(a.dtype, np.number) or not np.all(np.isfinite(a)):
+            raise InputError("rgb must hold finite numbers")
+        a = np.clip(a * 255.0 if a.max() <= 1.0 else a, 0, 255).round().astype(np.uint8)
+    buf = io.BytesIO()
+    Image.fromarray(a).save(buf, format="PNG")
+    return "data:image/png;base64," + base64.b64encode(buf.getvalue()).decode("ascii")
+
+
+def extract_json_object(text: str) -> dict[str, Any] | None:
+    """The first JSON object in ``text`` (bare, inside a code fence or surrounded by prose)."""
+    text = text.strip()
+    try:
+        obj = json.loads(text)
+        if isinstance(obj, dict):
+            return obj
+    except json.JSONDecodeError:
+        pass
+    dec = json.JSONDecoder()
+    for i, ch in enumerate(text):
+        if ch == "{":
+            try:
+                obj, _ = dec.raw_decode(text, i)
+            except json.JSONDecodeError:
+                continue
+            if isinstance(obj, dict):
+                return obj
+    return None
+
+
+def parse_reply(content: str, candidates: Sequence[str] | None) -> Affordance:
+    """Validate a reply's text and build the :class:`Affordance`; raises ``_BadReply``."""
+    obj = extract_json_object(content)
+    if obj is None:
+        snippet = " ".join(content.split())[:120]
+        if _REFUSAL.search(content):
+            raise _BadReply(f"the model refused: '{snippet}'")
+        raise _BadReply(f"the reply holds no JSON object: '{snippet}'")
+    missing = [k for k in _REQUIRED if not isinstance(obj.get(k), str) or not obj[k].strip()]
+    if missing:
+        raise _BadReply(f"the reply lacks non-empty string field(s) {', '.join(missing)}")
+    parts = obj.get("parts")
+    if parts is not None and (not isinstance(parts, list) or
+                              not all(isinstance(p, dict) and isinstance(p.get("name"), str) for p in parts)):
+        raise _BadReply("the reply's 'parts' is not a list of {name, affordance} objects")
+    chosen = obj["object"].strip()
+    if candidates:
+        by_norm = {_norm(c): c for c in candidates}
+        if _norm(chosen) not in by_norm:
+            raise _BadReply(f"the reply chose {chosen!r}, which is not among the candidates ({', '.join(candidates)})")
+        chosen = by_norm[_norm(chosen)]
+    part = _norm(obj["part"])
+    return Affordance(task=obj["task"].strip(), object=chosen, part=part,
+                      affordance=obj["affordance"].strip(), reasoning=obj["reasoning"].strip())
+
+
+class OpenAIReasoner:
+    """Reasoner over an OpenAI-compatible chat endpoint (needs the ``[vlm]`` extra).
+
+    Args:
+        base_url: endpoint, e.g. "http://localhost:8000/v1" (default env AFFORDGRASP_OPENAI_BASE_URL,
+            then OPENAI_BASE_URL, then the OpenAI API).
+        model: model name (default env AFFORDGRASP_VLM_MODEL, then "gpt-4o").
+        api_key: key (default env OPENAI_API_KEY; a local server with a base_url gets "EMPTY").
+        timeout_s: per-request timeout (seconds).
+        max_retries: retries after a failed attempt (0 = one attempt only).
+        retry_base_delay_s: backoff before retry k is ``retry_base_delay_s * 2**k`` seconds.
+        temperature, max_tokens: sampling settings sent with each request.
+        json_schema: send the strict json_schema response format (turn off for servers that reject it).
+    """
+
+    name = "openai"
+
+    def __init__(self, base_url: str | None = None, model: str | None = None, api_key: str | None = None,
+                 timeout_s: float = 60.0, max_retries: int = 2, retry_base_delay_s: float = 0.5,
+                 temperature: float = 0.0, max_tokens: int = 800, json_schema: bool = True):
+        openai = require("openai", "vlm")
+        if float(timeout_s) <= 0:
+            raise ConfigError(f"timeout_s must be > 0 seconds, got {timeout_s}")
+        if int(max_retries) < 0:
+            raise ConfigError(f"max_retries must be >= 0, got {max_retries}")
+        if float(retry_base_delay_s) < 0:
+            raise ConfigError(f"retry_base_delay_s must be >= 0 seconds, got {retry_base_delay_s}")
+        self.base_url = base_url or _env("AFFORDGRASP_OPENAI_BASE_URL", "OPENAI_BASE_URL")
+        self.model = model or _env("AFFORDGRASP_VLM_MODEL") or DEFAULT_MODEL
+        key = api_key or _env("OPENAI_API_KEY")
+        if not key:
+            if not self.base_url:
+                raise ConfigError("the openai reasoner needs an API key: set OPENAI_API_KEY "
+                                  "(or give base_url for a local server)")
+            key = "EMPTY"
+        self.timeout_s = float(timeout_s)
+        self.max_retries = int(max_retries)
+        self.retry_base_delay_s = float(retry_base_delay_s)
+        self.temperature = float(temperature)
+        self.max_tokens = int(max_tokens)
+        self.json_schema = bool(json_schema)
+        self._openai = openai
+        self._client = openai.OpenAI(base_url=self.base_url, api_key=key, timeout=self.timeout_s, max_retries=0)
+
+    def _where(self) -> str:
+        return f"model {self.model!r} at {self.base_url or 'the OpenAI API'}"
+
+    def build_request(self, instruction: str, rgb: np.ndarray | None,
+                      candidates: Sequence[str] | None) -> dict[str, Any]:
+        """The keyword arguments of ``chat.completions.create`` for one question."""
+        content: list[dict[str, Any]] = [
+            {"type": "text", "text": prompts.user_text(instruction, candidates, rgb is not None)}]
+        if rgb is not None:
+            content.append({"type": "image_url", "image_url": {"url": encode_png_data_url(rgb)}})
+        req: dict[str, Any] = {
+            "model": self.model,
+            "messages": [{"role": "system", "content": prompts.system_prompt(candidates)},
+                         {"role": "user", "content": content}],
+            "temperature": self.temperature,
+            "max_tokens": self.max_tokens,
+        }
+        if self.json_schema:
+            req["response_format"] = prompts.response_format()
+        return req
+
+    def reason(self, instruction: str, rgb: np.ndarray | None = None,
+               candidates: Sequence[str] | None = None) -> Affordance:
+        """Ask the model; raises InputError on bad input, ReasonerError when no valid answer
+        came back within ``max_retries + 1`` attempts."""
+        if not isinstance(instruction, str) or not instruction.strip():
+            raise InputError("the instruction is empty")
+        cands = None
+        if candidates is not None:
+            cands = list(dict.fromkeys(c.strip() for c in candidates if isinstance(c, str) and c.strip()))
+            if not cands:
+                raise InputError("no candidate objects given (the list of object labels in view is empty)")
+        req = self.build_request(instruction.strip(), rgb, cands)
+        oa = self._openai
+        attempts = self.max_retries + 1
+        last = "no attempt made"
+        for k in range(attempts):
+            if k:
+                time.sleep(self.retry_base_delay_s * 2 ** (k - 1))
+            try:
+                resp = self._client.chat.completions.create(**req)
+            except oa.APITimeoutError:
+                last = f"the request timed out after {self.timeout_s:g} s"
+                continue
+            except oa.APIStatusError as e:
+                last = f"HTTP {e.status_code} from the server: {_short(e.message)}"
+                if 400 <= e.status_code < 500 and e.status_code not in _RETRYABLE_STATUS:
+                    raise ReasonerError(f"openai reasoner ({self._where()}): {last}") from None
+                continue
+            except oa.APIConnectionError as e:
+                last = f"cannot connect: {_short(str(e.__cause__ or e))}"
+                continue
+            except oa.OpenAIError as e:  # e.g. a body the SDK cannot parse
+                last = f"bad response: {_short(str(e))}"
+                continue
+            try:
+                return self._parse(resp, cands)
+            except _BadReply as e:
+                last = str(e)
+        raise ReasonerError(f"openai reasoner ({self._where()}): no valid answer after {attempts} "
+                            f"attempt(s); last: {last}")
+
+    def _parse(self, resp: Any, cands: list[str] | None) -> Affordance:
+        if isinstance(resp, (str, bytes)):  # the SDK hands back a non-JSON body as text
+            raise _BadReply(f"the server's response is not a chat completion: '{_short(resp, 80)}'")
+        choices = getattr(resp, "choices", None)
+        if not choices:
+            raise _BadReply("the reply has no choices")
+        msg = choices[0].message
+        refusal = getattr(msg, "refusal", None)
+        if refusal:
+            raise _BadReply(f"the model refused: '{_short(refusal)}'")
+        content = msg.content
+        if isinstance(content, list):  # some servers return content parts
+            content = "".join(p.get("text", "") if isinstance(p, dict) else str(p) for p in content)
+        if not isinstance(content, str) or not content.strip():
+            raise _BadReply("the reply is empty")
+        return parse_reply(content, cands)
+
+
+def _short(text: str, n: int = 160) -> str:
+    t = " ".join(str(text).split())
+    return t if len(t) <= n else t[:n] + "..."

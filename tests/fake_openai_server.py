@@ -1,0 +1,92 @@
+"""A tiny OpenAI-compatible chat-completions server on loopback for tests.
+
+Each POST to ``/v1/chat/completions`` is recorded (parsed JSON body) and answered by
+the next scripted behaviour (the last one repeats):
+  ("content", text)        200 with message.content = text
+  ("refusal", text)        200 with message.content = None, message.refusal = text
+  ("status", code)         an HTTP error with an OpenAI-style error body
+  ("sleep", seconds, text) sleeps, then answers like ("content", text)
+  ("raw", text)            200 with a body that is not JSON
+"""
+
+from __future__ import annotations
+
+import json
+import threading
+import time
+from http.server import BaseHTTPRequestHandler, ThreadingHTTPServer
+
+
+class FakeChatServer:
+    def __init__(self, script):
+        self.script = list(script)
+        self.requests: list[dict] = []
+        self.paths: list[str] = []
+        self._lock = threading.Lock()
+        owner = self
+
+        class Handler(BaseHTTPRequestHandler):
+            def log_message(self, *args):  # keep test output clean
+                pass
+
+            def do_POST(self):
+                n = int(self.headers.get("Content-Length") or 0)
+                body = self.rfile.read(n)
+                with owner._lock:
+                    owner.paths.append(self.path)
+                    owner.requests.append(json.loads(body or b"{}"))
+                    k = len(owner.requests) - 1
+                    step = owner.script[min(k, len(owner.script) - 1)]
+                kind = step[0]
+                try:
+                    if kind == "status":
+                        self._send(step[1], {"error": {"message": f"scripted failure {step[1]}",
+                                                       "type": "server_error", "code": None}})
+                    elif kind == "raw":
+                        data = step[1].encode()
+                        self.send_response(200)
+                        self.send_header("Content-Type", "text/plain")
+                        self.send_header("Content-Length", str(len(data)))
+                        self.end_headers()
+                        self.wfile.write(data)
+                    elif kind == "sleep":
+                        time.sleep(step[1])
+                        self._send(200, owner.completion(step[2], None))
+                    elif kind == "refusal":
+                        self._send(200, owner.completion(None, step[1]))
+                    else:
+                        self._send(200, owner.completion(step[1], None))
+                except (BrokenPipeError, ConnectionResetError):  # the client gave up (timeout)
+                    pass
+
+            def _send(self, code, doc):
+                data = json.dumps(doc).encode()
+                self.send_response(code)
+                self.send_header("Content-Type", "application/json")
+                self.send_header("Content-Length", str(len(data)))
+                self.end_headers()
+                self.wfile.write(data)
+
+        self.httpd = ThreadingHTTPServer(("127.0.0.1", 0), Handler)
+        self.httpd.daemon_threads = True
+        self.thread = threading.Thread(target=self.httpd.serve_forever, kwargs={"poll_interval": 0.05}, daemon=True)
+
+    @staticmethod
+    def completion(content, refusal):
+        return {"id": "chatcmpl-test", "object": "chat.completion", "created": 0, "model": "fake-vlm",
+                "choices": [{"index": 0, "finish_reason": "stop",
+                             "message": {"role": "assistant", "content": content, "refusal": refusal}}],
+                "usage": {"prompt_tokens": 1, "completion_tokens": 1, "total_tokens": 2}}
+
+    @property
+    def base_url(self) -> str:
+        return f"http://127.0.0.1:{self.httpd.server_address[1]}/v1"
+
+    def __enter__(self):
+        self.thread.start()
+        return self
+
+    def __exit__(self, *exc):
+        self.httpd.shutdown()
+        self.httpd.server_close()
+        self.thread.join(timeout=5)

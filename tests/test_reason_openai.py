@@ -1,0 +1,145 @@
+"""The openai reasoner against a real HTTP server on loopback (tests/fake_openai_server.py)."""
+
+from __future__ import annotations
+
+import base64
+import io
+import json
+
+import numpy as np
+import pytest
+
+pytest.importorskip("openai")
+
+from fake_openai_server import FakeChatServer
+
+from affordgrasp import registry
+from affordgrasp.errors import InputError, ReasonerError
+
+GOOD = {"task": "drink water", "object": "mug",
+        "parts": [{"name": "body", "affordance": "holds the drink"}, {"name": "handle", "affordance": "grip"}],
+        "part": "handle", "affordance": "grasp the handle to lift and tilt", "reasoning": "a mug serves drinking"}
+CANDS = ["mug", "hammer", "knife"]
+
+
+@pytest.fixture(autouse=True)
+def _no_proxy(monkeypatch):
+    for k in ("HTTP_PROXY", "HTTPS_PROXY", "ALL_PROXY", "http_proxy", "https_proxy", "all_proxy",
+              "OPENAI_BASE_URL", "AFFORDGRASP_OPENAI_BASE_URL", "AFFORDGRASP_VLM_MODEL", "OPENAI_API_KEY"):
+        monkeypatch.delenv(k, raising=False)
+    monkeypatch.setenv("NO_PROXY", "127.0.0.1,localhost")
+
+
+def make(server, **kw):
+    cfg = {"base_url": server.base_url, "model": "fake-vlm", "api_key": "test-key", "timeout_s": 2.0,
+           "max_retries": 2, "retry_base_delay_s": 0.01}
+    cfg.update(kw)
+    return registry.create("reasoner", "openai", **cfg)
+
+
+def rgb_image():
+    img = np.zeros((12, 16, 3), np.uint8)
+    img[2:6, 3:9] = (200, 30, 40)
+    return img
+
+
+def test_request_carries_image_data_url_and_strict_schema():
+    with FakeChatServer([("content", json.dumps(GOOD))]) as srv:
+        aff = make(srv).reason("I am thirsty", rgb=rgb_image(), candidates=CANDS)
+    assert (aff.object, aff.part, aff.task) == ("mug", "handle", "drink water")
+    assert len(srv.requests) == 1 and srv.paths[0] == "/v1/chat/completions"
+    body = srv.requests[0]
+    assert body["model"] == "fake-vlm"
+    rf = body["response_format"]
+    assert rf["type"] == "json_schema" and rf["json_schema"]["strict"] is True
+    schema = rf["json_schema"]["schema"]
+    assert schema["additionalProperties"] is False
+    assert set(schema["required"]) == set(schema["properties"]) == {
+        "task", "object", "parts", "part", "affordance", "reasoning"}
+    item = schema["properties"]["parts"]["items"]
+    assert item["additionalProperties"] is False and set(item["required"]) == {"name", "affordance"}
+    user = next(m for m in body["messages"] if m["role"] == "user")["content"]
+    text = " ".join(c["text"] for c in user if c["type"] == "text")
+    assert "I am thirsty" in text and "mug, hammer, knife" in text
+    urls = [c["image_url"]["url"] for c in user if c["type"] == "image_url"]
+    assert len(urls) == 1 and urls[0].startswith("data:image/png;base64,")
+    from PIL import Image
+
+    png = Image.open(io.BytesIO(base64.b64decode(urls[0].split(",", 1)[1])))
+    assert png.format == "PNG" and png.size == (16, 12)
+    assert np.array_equal(np.asarray(png.convert("RGB")), rgb_image())
+    system = next(m for m in body["messages"] if m["role"] == "system")["content"]
+    assert "Task analysis" in system and "parts" in system
+
+
+@pytest.mark.parametrize("content", [
+    "```json\n" + json.dumps(GOOD) + "\n```",
+    "Sure! Here is my analysis.\n" + json.dumps(GOOD, indent=2) + "\nLet me know if you need more.",
+])
+def test_fenced_or_prose_reply_parses(content):
+    with FakeChatServer([("content", content)]) as srv:
+        aff = make(srv).reason("I am thirsty", candidates=CANDS)
+    assert (aff.object, aff.part) == ("mug", "handle") and len(srv.requests) == 1
+
+
+def test_object_label_normalised_to_the_candidate():
+    reply = dict(GOOD, object="Wine_Glass", part="Stem")
+    with FakeChatServer([("content", json.dumps(reply))]) as srv:
+        aff = make(srv).reason("red wine please", candidates=["wine glass", "cup"])
+    assert (aff.object, aff.part) == ("wine glass", "stem")
+
+
+def test_recovers_after_a_bad_reply():
+    with FakeChatServer([("content", "no idea"), ("content", json.dumps(GOOD))]) as srv:
+        aff = make(srv).reason("I am thirsty", candidates=CANDS)
+    assert aff.object == "mug" and len(srv.requests) == 2
+
+
+@pytest.mark.parametrize("script,expect", [
+    ([("refusal", "I'm sorry, I can't assist with that.")], "refused"),
+    ([("content", "I can't help with that request.")], "refused"),
+    ([("status", 500)], "HTTP 500"),
+    ([("sleep", 1.0, json.dumps(GOOD))], "timed out after 0.2 s"),
+    ([("content", "{\"task\": \"drink\", \"object\": ")], "no JSON object"),
+    ([("raw", "<html>definitely not json</html>")], "not a chat completion"),
+    ([("content", json.dumps(dict(GOOD, object="teapot")))], "not among the candidates"),
+    ([("content", json.dumps(dict(GOOD, part="")))], "part"),
+])
+def test_failures_raise_clear_error_after_the_retry_bound(script, expect):
+    with FakeChatServer(script) as srv:
+        r = make(srv, max_retries=2, timeout_s=0.2)
+        with pytest.raises(ReasonerError) as ei:
+            r.reason("I am thirsty", candidates=CANDS)
+    msg = str(ei.value)
+    assert expect in msg and "after 3 attempt(s)" in msg and "fake-vlm" in msg, msg
+    assert len(srv.requests) == 3
+
+
+def test_client_error_is_not_retried():
+    with FakeChatServer([("status", 401)]) as srv, pytest.raises(ReasonerError, match="HTTP 401"):
+        make(srv).reason("I am thirsty", candidates=CANDS)
+    assert len(srv.requests) == 1
+
+
+def test_settings_from_environment(monkeypatch):
+    with FakeChatServer([("content", json.dumps(GOOD))]) as srv:
+        monkeypatch.setenv("AFFORDGRASP_OPENAI_BASE_URL", srv.base_url)
+        monkeypatch.setenv("AFFORDGRASP_VLM_MODEL", "env-model")
+        r = registry.create("reasoner", "openai", max_retries=0)
+        assert r.reason("I am thirsty").object == "mug"
+    assert srv.requests[0]["model"] == "env-model"
+    assert "response_format" in srv.requests[0]
+    user = srv.requests[0]["messages"][1]["content"]
+    assert [c["type"] for c in user] == ["text"]  # no image given -> no image item
+
+
+def test_bad_input():
+    with FakeChatServer([("content", json.dumps(GOOD))]) as srv:
+        r = make(srv)
+        with pytest.raises(InputError):
+            r.reason("   ", candidates=CANDS)
+        with pytest.raises(InputError):
+            r.reason("I am thirsty", candidates=["", " "])
+        with pytest.raises(InputError):
+            r.reason("I am thirsty", rgb=np.zeros((4, 4, 7)), candidates=CANDS)
+    assert srv.requests == []
