@@ -1,0 +1,148 @@
+"""One benchmark episode: scene -> observation -> method pipeline -> simulated execution -> verdict.
+
+The method sees only the instruction, the camera observation and the labels
+of the objects in view (what a detector would supply); the target's identity
+reaches only the ``oracle`` backends, which are named as such in the record.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import time
+import traceback
+from typing import Any
+
+import numpy as np
+
+from ..errors import AffordGraspError
+from ..pipeline import Pipeline, PipelineConfig
+
+_PIPELINES: dict[str, Pipeline] = {}
+
+
+def episode_instruction(category: str, seed: int) -> dict[str, Any]:
+    """The episode's implicit instruction: drawn by seed from the data set lines whose target is
+    ``category`` (deterministic)."""
+    from ..reasoning.kb import load_instructions
+
+    lines = load_instructions(target=category, task_part_only=True)
+    if not lines:
+        raise AffordGraspError(f"no instruction in the data set for category {category!r}")
+    h = int(hashlib.sha256(f"{category}|{seed}".encode()).hexdigest()[:8], 16)
+    return lines[h % len(lines)]
+
+
+def _pipeline(method: str, backends: dict[str, str], options: dict[str, Any]) -> Pipeline:
+    key = repr((method, sorted(backends.items()), sorted((k, repr(v)) for k, v in options.items())))
+    if key not in _PIPELINES:
+        overrides = {k: backends.get(k) for k in ("reasoner", "grounder", "grasp", "selector")
+                     if backends.get(k) and backends.get(k) != "none"}
+        if options.get("grasp_options"):
+            overrides["grasp_options"] = options["grasp_options"]
+        if options.get("selector_options"):
+            overrides["selector_options"] = options["selector_options"]
+        cfg = PipelineConfig.for_method(method, **overrides)
+        if cfg.cloud == "scene":  # crop the object-agnostic cloud to the workspace, as a real cell does
+            from ..sim.world import WorldConfig
+
+            w = WorldConfig(**options.get("world", {}))
+            (x0, x1), (y0, y1) = w.workspace_xy
+            cfg.workspace_world = [[x0 - 0.05, x1 + 0.05], [y0 - 0.05, y1 + 0.05], [w.table_z - 0.02, w.table_z + 0.4]]
+        # the per-method selector of the preset wins unless the user named one explicitly
+        if "selector" not in backends or not backends.get("selector"):
+            cfg.selector = PipelineConfig.for_method(method).selector
+        _PIPELINES[key] = Pipeline(cfg)
+    return _PIPELINES[key]
+
+
+def run_episode(spec) -> dict[str, Any]:
+    """Run one episode described by an EpisodeSpec-like object (attributes method, setting, object,
+    seed, backends, options). Returns the JSON-serialisable episode record."""
+    from ..sim.execution import execute_grasp
+    from ..sim.scenes import make_scene
+    from ..sim.world import WorldConfig
+
+    method, setting, category, seed = spec.method, spec.setting, spec.object, int(spec.seed)
+    backends = dict(getattr(spec, "backends", None) or {})
+    options = dict(getattr(spec, "options", None) or {})
+    timings: dict[str, float] = {}
+    record: dict[str, Any] = {"method": method, "setting": setting, "object": category, "seed": seed,
+                              "instruction": None, "success": False, "lifted": False, "on_part": False,
+                              "failure": None, "chosen_object": None, "chosen_part": None,
+                              "backends": {}, "timings_ms": timings}
+    pipe = _pipeline(method, backends, options)
+    cfg = pipe.config
+    record["backends"] = cfg.backends()
+    instr = episode_instruction(category, seed)
+    record["instruction"] = instr["instruction"]
+    t0 = time.perf_counter()
+    wcfg = WorldConfig(**options.get("world", {})) if options.get("world") else None
+    scene = make_scene(setting, category, seed, config=wcfg)
+    timings["scene"] = (time.perf_counter() - t0) * 1e3
+    try:
+        t0 = time.perf_counter()
+        render = scene.render()
+        timings["render"] = (time.perf_counter() - t0) * 1e3
+        obs = render.observation
+        target = scene.target
+        visible = sorted({render.labels[i] for i in np.unique(render.instance_mask) if i in render.labels})
+        record["candidates"] = visible
+        reasoner = grounder = None
+        if cfg.use_reasoner and cfg.reasoner == "oracle":
+            from ..reasoning.oracle import OracleReasoner
+
+            reasoner = OracleReasoner(object=target.category, part=target.task_part)
+        grounding_context = None
+        if cfg.use_reasoner and cfg.grounder == "oracle":
+            grounding_context = {"instance_mask": render.instance_mask, "part_masks": render.part_masks,
+                                 "labels": render.labels, "target_instance": target.instance_id}
+        robot = scene.world.robot
+        T_wc = obs.T_world_camera
+
+        def reachable(T_camera_grasp: np.ndarray) -> bool:
+            return robot.solve_ik(T_wc @ T_camera_grasp) is not None
+
+        try:
+            result = pipe.plan(obs, instr["instruction"], visible, grounding_context=grounding_context,
+                               reasoner=reasoner, extra={"reachable": reachable})
+        except AffordGraspError as e:
+            msg = str(e)
+            record["failure"] = "no_object" if "not in view" in msg or "object" in msg.lower() else "error"
+            record["error"] = msg
+            return record
+        timings.update(result.timings_ms)
+        if result.affordance is not None:
+            record["chosen_object"] = result.affordance.object
+            record["chosen_part"] = result.affordance.part
+            record["reasoning"] = result.affordance.reasoning[:300]
+        record["n_grasps"] = result.n_proposed
+        if not result.ok:
+            record["failure"] = {"no_part": "no_grasp", "no_object": "no_object"}.get(result.failure, "no_grasp")
+            record["error"] = result.message
+            return record
+        T_world_grasp = result.T_world_grasp
+        record["grasp"] = {"T_world_grasp": np.round(T_world_grasp, 5).tolist(),
+                           "score": float(result.grasps.score[0]), "width_m": float(result.grasps.width_m[0])}
+        t0 = time.perf_counter()
+        outcome = execute_grasp(scene, T_world_grasp, float(result.grasps.width_m[0]))
+        timings["execute"] = (time.perf_counter() - t0) * 1e3
+        record.update(success=bool(outcome.success), lifted=bool(outcome.lifted), on_part=bool(outcome.on_part),
+                      failure=None if outcome.success else (outcome.failure or "slipped"))
+        record["outcome"] = {k: v for k, v in outcome.to_dict().items() if k != "details"}
+        held = outcome.details.get("held_object") if outcome.details else None
+        if held is not None:
+            record["held_object"] = held
+        if method == "graspnet":
+            record["chosen_object"] = held
+        return record
+    except AffordGraspError as e:
+        record["failure"] = "error"
+        record["error"] = str(e)
+        return record
+    except Exception as e:  # a bug must not lose the benchmark: recorded, with its traceback tail
+        record["failure"] = "error"
+        record["error"] = f"{type(e).__name__}: {e}"
+        record["traceback"] = traceback.format_exc()[-2000:]
+        return record
+    finally:
+        scene.world.close()

@@ -1,0 +1,52 @@
+"""Arguments shared by several subcommands."""
+
+from __future__ import annotations
+
+import argparse
+
+from .. import registry
+
+
+def add_backend_arguments(p: argparse.ArgumentParser, reasoner: str | None = "knowledge",
+                          grounder: str | None = None, grasp: str | None = "antipodal",
+                          selector: str | None = None) -> None:
+    g = p.add_argument_group("backends")
+    g.add_argument("--reasoner", default=reasoner, choices=registry.names("reasoner"),
+                   help="instruction -> object and part")
+    g.add_argument("--grounder", default=grounder, choices=registry.names("grounder"),
+                   help="object and part -> masks in the image")
+    g.add_argument("--grasp", default=grasp, choices=registry.names("grasp"), help="6-DoF grasp generator")
+    g.add_argument("--selector", default=selector, choices=registry.names("selector"),
+                   help="how the grasp is chosen among the proposals")
+    g.add_argument("--base-url", default=None, help="openai reasoner: OpenAI-compatible endpoint (e.g. a local vLLM)")
+    g.add_argument("--model", default=None, help="openai reasoner: model name (default gpt-4o)")
+    g.add_argument("--timeout-s", type=float, default=None, help="openai reasoner: request timeout (seconds)")
+    g.add_argument("--detector-model", default=None,
+                   help="transformers grounder: local directory (or hub id) of Grounding DINO / OWLv2")
+    g.add_argument("--sam-model", default=None, help="transformers grounder: local directory (or hub id) of SAM")
+
+
+def reasoner_options(args) -> dict:
+    opts = {}
+    if getattr(args, "reasoner", None) == "openai":
+        for k in ("base_url", "model", "timeout_s"):
+            v = getattr(args, k, None)
+            if v is not None:
+                opts[k] = v
+    return opts
+
+
+def grounder_options(args) -> dict:
+    opts = {}
+    if getattr(args, "grounder", None) == "transformers":
+        if args.detector_model:
+            opts["detector_model"] = args.detector_model
+        if args.sam_model:
+            opts["sam_model"] = args.sam_model
+    return opts
+
+
+def split_list(text: str | None) -> list[str] | None:
+    if text is None:
+        return None
+    return [s.strip() for s in text.split(",") if s.strip()]

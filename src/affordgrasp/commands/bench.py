@@ -1,0 +1,73 @@
+"""``affordgrasp bench``: the simulation benchmark of PROTOCOL.md."""
+
+from __future__ import annotations
+
+import sys
+import time
+
+from ..errors import InputError
+from ._common import split_list
+
+HELP = "run the simulation benchmark (methods x settings x objects x seeds) and write its report"
+DESCRIPTION = (
+    "Run the PyBullet benchmark of PROTOCOL.md: every method on the same seeded scenes. Appends one JSON "
+    "line per finished episode to OUT/episodes.jsonl as it goes (a killed run loses nothing; --resume skips "
+    "what is done), then writes OUT/summary.json (GSR per method x setting x object, failure reasons, stage "
+    "timings p50/p95 in ms), OUT/report.md (tables in the paper's layout, the paper's reported rows beside "
+    "them) and OUT/gsr.png. Default backends: knowledge reasoner, oracle grounder (simulator ground-truth "
+    "segmentation, named as such in the report), antipodal grasps."
+)
+
+
+def add_arguments(p) -> None:
+    from .. import registry
+    from ..bench.spec import DEFAULT_RUNS, METHODS, PAPER_OBJECTS, SETTINGS
+
+    p.add_argument("--methods", default=",".join(METHODS), help="comma-separated: " + ", ".join(METHODS))
+    p.add_argument("--objects", default=",".join(PAPER_OBJECTS), help="comma-separated target categories")
+    p.add_argument("--settings", default=",".join(SETTINGS), help="comma-separated: single, clutter")
+    p.add_argument("--runs", type=int, default=DEFAULT_RUNS, help="seeds per method x setting x object")
+    p.add_argument("--seed-offset", type=int, default=0, help="first seed")
+    p.add_argument("--reasoner", default="knowledge", choices=registry.names("reasoner"))
+    p.add_argument("--grounder", default="oracle", choices=registry.names("grounder"))
+    p.add_argument("--grasp", default="antipodal", choices=registry.names("grasp"))
+    p.add_argument("--selector", default=None, choices=registry.names("selector"),
+                   help="override every method's own selector (default: each method's rule)")
+    p.add_argument("--workers", type=int, default=1, help="episodes in parallel (processes or Ray tasks)")
+    p.add_argument("--executor", default="local", choices=["local", "ray"],
+                   help="local process pool, or Ray tasks (extra [ray])")
+    p.add_argument("--ray-address", default=None, help="existing Ray cluster to join (default: a local Ray)")
+    p.add_argument("--resume", action="store_true", help="skip episodes already in OUT/episodes.jsonl")
+    p.add_argument("--quick", action="store_true", help="a small fixed subset fit for CI (ignores the grid flags)")
+    p.add_argument("--no-progress", action="store_true", help="no progress bar")
+    p.add_argument("--out", required=True, help="output directory")
+
+
+def run(args) -> int:
+    from ..bench.runner import run_benchmark
+    from ..bench.spec import protocol_specs, quick_specs
+    from ..sim.objects import canonical_category
+
+    backends = {"reasoner": args.reasoner, "grounder": args.grounder, "grasp": args.grasp}
+    if args.selector:
+        backends["selector"] = args.selector
+    if args.workers < 1:
+        raise InputError("--workers must be at least 1")
+    if args.quick:
+        specs = quick_specs(backends)
+    else:
+        objects = [canonical_category(o) for o in split_list(args.objects) or []]
+        specs = protocol_specs(split_list(args.methods), objects, split_list(args.settings), args.runs,
+                               args.seed_offset, backends)
+    t0 = time.perf_counter()
+    meta = {"command": "affordgrasp " + " ".join(sys.argv[1:]) if sys.argv and "affordgrasp" in sys.argv[0]
+            else "affordgrasp bench", "workers": args.workers, "executor": args.executor}
+    summary = run_benchmark(specs, args.out, workers=args.workers, executor=args.executor, resume=args.resume,
+                            ray_address=args.ray_address, progress=not args.no_progress, meta=meta)
+    wall = time.perf_counter() - t0
+    print(f"{len(specs)} episodes in {wall:.0f} s -> {args.out}/report.md, summary.json, gsr.png, episodes.jsonl")
+    for m, by_setting in (summary.get("results") or {}).items():
+        for setting, res in by_setting.items():
+            g = res.get("avg_gsr")
+            print(f"  {m:12s} {setting:8s} avg GSR {'-' if g is None else f'{g:.2f}'}")
+    return 0

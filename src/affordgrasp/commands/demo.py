@@ -1,0 +1,120 @@
+"""``affordgrasp demo``: the main job on embedded defaults, offline.
+
+A cluttered simulated tabletop, the offline knowledge reasoner, oracle grounding
+(the simulator's part segmentation), the default grasp generator, executed on
+the simulated Panda. Prints what it inferred, the grasp and the outcome; writes
+overlay.png, grasp.html, execution.gif, grasp.json and outcome.json.
+"""
+
+from __future__ import annotations
+
+import json
+import time
+from pathlib import Path
+
+import numpy as np
+
+from ..errors import InputError
+from ..pipeline import METHODS, Pipeline, PipelineConfig
+
+HELP = "run the whole system once in simulation (offline, embedded defaults)"
+DESCRIPTION = __doc__
+
+
+def add_arguments(p) -> None:
+    p.add_argument("--instruction", default="I am thirsty", help="what the person wants")
+    p.add_argument("--object", default=None,
+                   help="category placed in the scene as the right answer (default: inferred from the "
+                        "instruction, so the scene holds something that serves it)")
+    p.add_argument("--setting", default="clutter", choices=["single", "clutter"], help="scene type")
+    p.add_argument("--seed", type=int, default=0, help="scene seed")
+    p.add_argument("--method", default="ours", choices=list(METHODS), help="pipeline preset (PROTOCOL.md)")
+    p.add_argument("--grasp", default="antipodal", help="grasp generator backend")
+    p.add_argument("--reasoner", default="knowledge", help="reasoner backend (knowledge is offline)")
+    p.add_argument("--no-gif", action="store_true", help="skip the execution animation")
+    p.add_argument("--out", default="demo_out", help="output directory")
+
+
+def run(args) -> int:
+    from ..io import write_plan_outputs
+    from ..sim.execution import execute_grasp
+    from ..sim.objects import CATEGORIES, canonical_category
+    from ..sim.scenes import make_scene
+    from ..viz import write_gif
+
+    t_start = time.perf_counter()
+    if not args.instruction.strip():
+        raise InputError("the instruction is empty")
+    out = Path(args.out)
+    out.mkdir(parents=True, exist_ok=True)
+    cfg = PipelineConfig.for_method(args.method, reasoner=args.reasoner, grounder="oracle", grasp=args.grasp)
+    pipe = Pipeline(cfg)
+
+    # Which object does the scene need so that the instruction has a right answer?
+    if args.object:
+        target_cat = canonical_category(args.object)
+    else:
+        a0 = pipe.reasoner.reason(args.instruction, None, sorted(CATEGORIES))
+        target_cat = canonical_category(a0.object)
+    print(f"scene: {args.setting}, target category {target_cat!r} (seed {args.seed})")
+    scene = make_scene(args.setting, target_cat, args.seed)
+    try:
+        render = scene.render()
+        obs = render.observation
+        visible = sorted({render.labels[i] for i in np.unique(render.instance_mask) if i in render.labels})
+        print(f"objects in view: {', '.join(visible)}")
+        ctx = {"instance_mask": render.instance_mask, "part_masks": render.part_masks, "labels": render.labels,
+               "target_instance": scene.target.instance_id}
+        robot = scene.world.robot
+        T_wc = obs.T_world_camera
+        result = pipe.plan(obs, args.instruction, visible, grounding_context=ctx,
+                           extra={"reachable": lambda T: robot.solve_ik(T_wc @ T) is not None})
+        a = result.affordance
+        print(f"instruction: {args.instruction!r}")
+        if a is not None:
+            print(f"task: {a.task}\nobject: {a.object}\npart: {a.part}\naffordance: {a.affordance}")
+            print(f"reasoning: {a.reasoning}")
+        title = f"{args.instruction!r} -> {a.object} / {a.part}" if a else args.instruction
+        paths = write_plan_outputs(result, out, title=title)
+        timings = {k: round(v, 1) for k, v in result.timings_ms.items()}
+        if not result.ok:
+            print(f"no grasp: {result.message}")
+            (out / "outcome.json").write_text(json.dumps({"success": False, "failure": result.failure,
+                                                          "message": result.message}, indent=2))
+            return 1
+        g = result.grasps
+        Tw = result.T_world_grasp
+        print(f"grasp ({cfg.grasp} + {cfg.selector}): centre (world) "
+              f"{np.round(Tw[:3, 3] + 0.1034 * Tw[:3, 2], 3).tolist()} m, approach {np.round(Tw[:3, 2], 2).tolist()}, "
+              f"width {g.width_m[0] * 100:.1f} cm, score {g.score[0]:.2f} ({result.n_proposed} proposed)")
+        frames: list[np.ndarray] = []
+        on_frame = None
+        if not args.no_gif:
+            from ..sim.camera import SimCamera
+
+            cam = scene.world.camera
+            cam_small = SimCamera(cam.eye_world, cam.target_world, 320, 240, cam.hfov_deg)
+
+            def on_frame():
+                frames.append(cam_small.render(scene.world.client).rgb)
+
+        t0 = time.perf_counter()
+        outcome = execute_grasp(scene, Tw, float(g.width_m[0]), on_frame=on_frame)
+        timings["execute"] = round((time.perf_counter() - t0) * 1e3, 1)
+        if frames:
+            write_gif(out / "execution.gif", frames, fps=12)
+            paths["gif"] = out / "execution.gif"
+        verdict = "SUCCESS" if outcome.success else f"FAILED ({outcome.failure})"
+        print(f"outcome: {verdict}: lifted={outcome.lifted}, both fingers on target="
+              f"{outcome.both_fingers_contact}, on part={outcome.on_part}, others disturbed={outcome.others_disturbed}")
+        print(f"timings (ms): {timings}")
+        doc = {"instruction": args.instruction, "scene": {"setting": args.setting, "target": target_cat,
+                                                          "seed": args.seed},
+               "backends": cfg.backends(), "outcome": outcome.to_dict(), "timings_ms": timings}
+        (out / "outcome.json").write_text(json.dumps(doc, indent=2, default=str))
+        print("wrote: " + ", ".join(str(p) for p in paths.values()) + f", {out / 'outcome.json'}")
+        print(f"done in {time.perf_counter() - t_start:.1f} s (backends: reasoner={cfg.reasoner}, "
+              f"grounder=oracle (simulator ground truth), grasp={cfg.grasp}, selector={cfg.selector})")
+        return 0
+    finally:
+        scene.world.close()

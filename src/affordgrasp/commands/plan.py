@@ -1,0 +1,78 @@
+"""``affordgrasp plan``: one grasp from real files (RGB, depth, camera.json)."""
+
+from __future__ import annotations
+
+import json
+import sys
+
+from ..errors import InputError
+from ..io import load_observation, read_mask, write_plan_outputs
+from ..pipeline import METHODS, Pipeline, PipelineConfig
+from ._common import add_backend_arguments, grounder_options, reasoner_options, split_list
+
+HELP = "plan a task-oriented grasp from an RGB image, a depth image and camera intrinsics"
+DESCRIPTION = (
+    "Plan one task-oriented 6-DoF grasp from files. Depth: .npy in metres, or a 16-bit PNG in units of "
+    "1/--depth-scale metres (default 1000: millimetres). camera.json: width, height, fx, fy, cx, cy (pixels) "
+    "and optionally T_world_camera (4x4, OpenCV camera frame: x right, y down, z forward). Writes "
+    "grasp.json (T_camera_grasp 4x4, center_camera in metres, width_m, score, T_world_grasp when the camera "
+    "pose is known, timings_ms), overlay.png and grasp.html to --out. Bring your own segmentation with "
+    "--mask (part = object) or --object-mask and --part-mask (any nonzero pixel is inside)."
+)
+
+
+def add_arguments(p) -> None:
+    p.add_argument("--rgb", required=True, help="colour image (PNG/JPEG)")
+    p.add_argument("--depth", required=True, help="depth: .npy (metres) or 16-bit PNG (see --depth-scale)")
+    p.add_argument("--depth-scale", type=float, default=1000.0, help="16-bit PNG depth units per metre")
+    p.add_argument("--camera", required=True, help="camera.json with intrinsics (and optionally T_world_camera)")
+    p.add_argument("--instruction", required=True, help="what the person wants, e.g. 'I am thirsty'")
+    p.add_argument("--objects", default=None, help="comma-separated labels of the objects in view (helps the "
+                                                   "offline knowledge reasoner; default: all known categories)")
+    p.add_argument("--mask", default=None, help="one mask image used as both object and part mask")
+    p.add_argument("--object-mask", default=None, help="mask image of the object")
+    p.add_argument("--part-mask", default=None, help="mask image of the part to grasp")
+    p.add_argument("--method", default="ours", choices=[m for m in METHODS if m != "graspnet"],
+                   help="which cloud and selection rule to use (see PROTOCOL.md)")
+    add_backend_arguments(p, grounder=None, selector=None)
+    p.add_argument("--out", required=True, help="output directory")
+
+
+def run(args) -> int:
+    obs = load_observation(args.rgb, args.depth, args.camera, args.depth_scale)
+    shape = obs.depth_m.shape
+    ctx = {}
+    if args.mask and (args.object_mask or args.part_mask):
+        raise InputError("give either --mask or --object-mask/--part-mask, not both")
+    if args.mask:
+        m = read_mask(args.mask, shape, "--mask")
+        ctx = {"object_mask": m, "part_mask": m}
+    else:
+        if args.object_mask:
+            ctx["object_mask"] = read_mask(args.object_mask, shape, "--object-mask")
+        if args.part_mask:
+            ctx["part_mask"] = read_mask(args.part_mask, shape, "--part-mask")
+            ctx.setdefault("object_mask", ctx["part_mask"])
+        elif "object_mask" in ctx:
+            ctx["part_mask"] = ctx["object_mask"]
+    grounder = args.grounder or ("mask" if ctx else "transformers")
+    if grounder == "mask" and not ctx:
+        raise InputError("the mask grounder needs --mask or --object-mask/--part-mask")
+    if grounder == "oracle":
+        raise InputError("the oracle grounder works only inside the simulator (use --mask or transformers)")
+    cfg = PipelineConfig.for_method(args.method, reasoner=args.reasoner, grounder=grounder, grasp=args.grasp,
+                                    selector=args.selector, reasoner_options=reasoner_options(args),
+                                    grounder_options=grounder_options(args))
+    pipe = Pipeline(cfg)
+    result = pipe.plan(obs, args.instruction, split_list(args.objects), grounding_context=ctx)
+    a = result.affordance
+    title = f"{args.instruction!r} -> {a.object} / {a.part}" if a else args.instruction
+    paths = write_plan_outputs(result, args.out, title=title)
+    doc = result.to_json()
+    summary = {"affordance": doc["affordance"], "grasp": doc["grasp"], "timings_ms": doc["timings_ms"],
+               "files": {k: str(v) for k, v in paths.items()}}
+    print(json.dumps(summary, indent=2))
+    if not result.ok:
+        print(f"error: {result.message}", file=sys.stderr)
+        return 2
+    return 0

@@ -1,0 +1,303 @@
+"""Compose reasoner -> grounder -> point cloud -> grasp generator -> selector.
+
+    from affordgrasp.pipeline import Pipeline, PipelineConfig
+    pipe = Pipeline(PipelineConfig(reasoner="knowledge", grounder="mask", grasp="antipodal", selector="ours"))
+    result = pipe.plan(observation, "I am thirsty", candidates=["mug", "hammer"], grounding_context={...})
+    result.T_camera_grasp        # 4x4, gripper convention of affordgrasp.types
+
+Each stage is a backend chosen by name (see :mod:`affordgrasp.registry`);
+per-stage wall times are recorded in ``result.timings_ms``.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import asdict, dataclass, field
+from typing import Any, Sequence
+
+import numpy as np
+
+from . import registry
+from .errors import ConfigError, GraspError, InputError
+from .grasping.base import GraspContext
+from .types import GRIPPER_DEPTH_M, Affordance, Grasps, Grounding, Observation, transform_points
+
+CLOUD_SOURCES = ("part", "object", "scene")
+
+#: The benchmark's methods (PROTOCOL.md) as pipeline presets.
+METHODS: dict[str, dict[str, Any]] = {
+    # object-agnostic: whole scene cloud, highest score (the paper's GraspNet baseline role)
+    "graspnet": {"cloud": "scene", "selector": "top_score", "use_reasoner": False},
+    # target object box cut into 3x3, the cell holding the task part, grasp nearest its centre
+    "thinkgrasp": {"cloud": "object", "selector": "grid"},
+    # the paper: part mask -> masked cloud -> generator -> argmax score / distance to part centroid
+    "affordgrasp": {"cloud": "part", "selector": "paper"},
+    # ours: grasps proposed on the whole object for context, kept on the part, reachability-checked
+    "ours": {"cloud": "object", "selector": "ours"},
+}
+
+
+@dataclass
+class PipelineConfig:
+    """Which backend runs each stage, and their options (JSON-serialisable)."""
+
+    reasoner: str = "knowledge"
+    grounder: str = "oracle"
+    grasp: str = "antipodal"
+    selector: str = "paper"
+    #: which cloud grasps are proposed on: "part" (part mask), "object" (object mask) or "scene"
+    cloud: str = "part"
+    #: False: skip reasoning and grounding (object-agnostic baseline)
+    use_reasoner: bool = True
+    reasoner_options: dict[str, Any] = field(default_factory=dict)
+    grounder_options: dict[str, Any] = field(default_factory=dict)
+    grasp_options: dict[str, Any] = field(default_factory=dict)
+    selector_options: dict[str, Any] = field(default_factory=dict)
+    #: object-agnostic ("scene") clouds: drop the dominant support plane (the table) first
+    remove_support_plane: bool = True
+    #: optional crop of the scene cloud in the world frame: [[x0, x1], [y0, y1], [z0, z1]] metres
+    #: (the robot's workspace, as any real cell defines it); needs T_world_camera
+    workspace_world: list | None = None
+
+    def __post_init__(self) -> None:
+        for kind, name in (("reasoner", self.reasoner), ("grounder", self.grounder), ("grasp", self.grasp),
+                           ("selector", self.selector)):
+            if name not in registry.BACKENDS[kind]:
+                raise ConfigError(f"{kind}: unknown backend {name!r}; choose one of: "
+                                  f"{', '.join(registry.names(kind))}")
+        if self.cloud not in CLOUD_SOURCES:
+            raise ConfigError(f"cloud: must be one of {', '.join(CLOUD_SOURCES)}, got {self.cloud!r}")
+
+    @classmethod
+    def for_method(cls, method: str, **overrides: Any) -> "PipelineConfig":
+        if method not in METHODS:
+            raise ConfigError(f"unknown method {method!r}; choose one of: {', '.join(METHODS)}")
+        kw = dict(METHODS[method])
+        kw.update({k: v for k, v in overrides.items() if v is not None})
+        return cls(**kw)
+
+    def backends(self) -> dict[str, str]:
+        return {"reasoner": self.reasoner if self.use_reasoner else "none",
+                "grounder": self.grounder if self.use_reasoner else "none",
+                "grasp": self.grasp, "selector": self.selector}
+
+    def to_dict(self) -> dict[str, Any]:
+        return asdict(self)
+
+
+@dataclass
+class PlanResult:
+    """What the pipeline decided for one observation."""
+
+    affordance: Affordance | None
+    grounding: Grounding | None
+    grasps: Grasps  # ranked, camera frame; the chosen one first
+    timings_ms: dict[str, float]
+    observation: Observation
+    backends: dict[str, str]
+    failure: str | None = None  # None, or a reason word: no_object, no_part, no_grasp
+    message: str = ""
+    n_proposed: int = 0
+
+    @property
+    def ok(self) -> bool:
+        return self.failure is None and len(self.grasps) > 0
+
+    @property
+    def T_camera_grasp(self) -> np.ndarray:
+        if not len(self.grasps):
+            raise GraspError(self.message or "no grasp was found")
+        return self.grasps.poses[0]
+
+    @property
+    def T_world_grasp(self) -> np.ndarray | None:
+        if self.observation.T_world_camera is None or not len(self.grasps):
+            return None
+        return self.observation.T_world_camera @ self.grasps.poses[0]
+
+    def to_json(self) -> dict[str, Any]:
+        """The ``grasp.json`` document (DESIGN.md)."""
+        doc: dict[str, Any] = {
+            "affordance": self.affordance.to_dict() if self.affordance else None,
+            "backends": self.backends,
+            "frames": {"camera": "OpenCV optical frame: x right, y down, z forward (m)",
+                       "gripper": f"origin at hand base, +z approach, +x closing; fingertip centre "
+                                  f"{GRIPPER_DEPTH_M} m along +z"},
+            "grasp": None,
+            "timings_ms": {k: round(v, 2) for k, v in self.timings_ms.items()},
+            "n_proposed": self.n_proposed,
+            "failure": self.failure,
+            "message": self.message,
+        }
+        if self.grounding is not None:
+            doc["grounding"] = {"object_box_xyxy": [float(v) for v in self.grounding.object_box_xyxy],
+                                "object_pixels": int(self.grounding.object_mask.sum()),
+                                "part_pixels": int(self.grounding.part_mask.sum()),
+                                "scores": {k: float(v) for k, v in self.grounding.scores.items()},
+                                "object_label": self.grounding.object_label,
+                                "part_label": self.grounding.part_label}
+        if len(self.grasps):
+            g = self.grasps
+            grasp = {"T_camera_grasp": g.poses[0].tolist(), "center_camera": g.centers[0].tolist(),
+                     "width_m": float(g.width_m[0]), "score": float(g.score[0]),
+                     "approach_camera": g.approach[0].tolist(), "closing_camera": g.closing[0].tolist()}
+            if self.observation.T_world_camera is not None:
+                Tw = self.observation.T_world_camera @ g.poses[0]
+                grasp["T_world_grasp"] = Tw.tolist()
+                grasp["center_world"] = transform_points(self.observation.T_world_camera, g.centers[:1])[0].tolist()
+            doc["grasp"] = grasp
+            doc["alternatives"] = [{"T_camera_grasp": g.poses[i].tolist(), "score": float(g.score[i]),
+                                    "width_m": float(g.width_m[i])} for i in range(1, min(len(g), 6))]
+        return doc
+
+
+def fit_plane_ransac(points: np.ndarray, threshold_m: float = 0.006, iterations: int = 200,
+                     seed: int = 0) -> tuple[np.ndarray, float, np.ndarray]:
+    """Dominant plane of (N, 3) points: returns (unit normal n, offset d with n.p + d = 0, inlier mask)."""
+    rng = np.random.default_rng(seed)
+    n_pts = len(points)
+    sample = points if n_pts <= 20000 else points[rng.choice(n_pts, 20000, replace=False)]
+    best = (np.array([0.0, 0.0, 1.0]), 0.0, -1)
+    for _ in range(iterations):
+        a, b, c = sample[rng.choice(len(sample), 3, replace=False)]
+        n = np.cross(b - a, c - a)
+        norm = np.linalg.norm(n)
+        if norm < 1e-9:
+            continue
+        n = n / norm
+        d = -float(n @ a)
+        count = int((np.abs(sample @ n + d) < threshold_m).sum())
+        if count > best[2]:
+            best = (n, d, count)
+    n, d, _ = best
+    return n, d, np.abs(points @ n + d) < threshold_m
+
+
+def scene_cloud_without_support(points_cam: np.ndarray, T_world_camera: np.ndarray | None,
+                                workspace_world: list | None = None, remove_plane: bool = True,
+                                margin_m: float = 0.004) -> np.ndarray:
+    """The object-agnostic target cloud: the scene cloud cropped to the workspace (when given) with the
+    support plane (the table) removed, as every grasp-the-scene pipeline does before sampling grasps.
+    Points on or below the plane are dropped (the side away from the camera)."""
+    pts = points_cam
+    if workspace_world is not None:
+        if T_world_camera is None:
+            raise InputError("workspace_world needs the camera pose T_world_camera")
+        w = transform_points(T_world_camera, pts)
+        (x0, x1), (y0, y1), (z0, z1) = workspace_world
+        keep = (w[:, 0] >= x0) & (w[:, 0] <= x1) & (w[:, 1] >= y0) & (w[:, 1] <= y1) & (w[:, 2] >= z0) & (w[:, 2] <= z1)
+        pts = pts[keep]
+    if remove_plane and len(pts) > 100:
+        n, d, _ = fit_plane_ransac(pts)
+        if d < 0:  # orient the normal towards the camera (origin): n.0 + d > 0
+            n, d = -n, -d
+        pts = pts[pts @ n + d > margin_m]
+    return pts
+
+
+class Pipeline:
+    """Runs the stages of one configuration; backends are built once and reused."""
+
+    def __init__(self, config: PipelineConfig | None = None):
+        self.config = config or PipelineConfig()
+        self._reasoner = None
+        self._grounder = None
+        self._generator = None
+        self._selector = None
+
+    # Backends are built lazily so that e.g. the graspnet baseline never loads the reasoner.
+    @property
+    def reasoner(self):
+        if self._reasoner is None:
+            self._reasoner = registry.create("reasoner", self.config.reasoner, **self.config.reasoner_options)
+        return self._reasoner
+
+    @property
+    def grounder(self):
+        if self._grounder is None:
+            self._grounder = registry.create("grounder", self.config.grounder, **self.config.grounder_options)
+        return self._grounder
+
+    @property
+    def generator(self):
+        if self._generator is None:
+            self._generator = registry.create("grasp", self.config.grasp, **self.config.grasp_options)
+        return self._generator
+
+    @property
+    def selector(self):
+        if self._selector is None:
+            self._selector = registry.create("selector", self.config.selector, **self.config.selector_options)
+        return self._selector
+
+    def plan(self, observation: Observation, instruction: str, candidates: Sequence[str] | None = None,
+             grounding_context: dict[str, Any] | None = None, reasoner=None, grounder=None,
+             extra: dict[str, Any] | None = None) -> PlanResult:
+        """Run the pipeline on one observation.
+
+        ``reasoner`` / ``grounder`` override the configured instances (the
+        simulator's oracle backends are per-episode). ``extra`` reaches the
+        generator and selector through ``GraspContext.extra`` (e.g. a
+        reachability callback).
+        """
+        cfg = self.config
+        timings: dict[str, float] = {}
+        observation.validate()
+        affordance: Affordance | None = None
+        grounding: Grounding | None = None
+        backends = cfg.backends()
+        t0 = time.perf_counter()
+        if cfg.use_reasoner:
+            if not instruction or not instruction.strip():
+                raise InputError("the instruction is empty")
+            r = reasoner or self.reasoner
+            affordance = r.reason(instruction, observation.rgb, candidates)
+            timings["reason"] = (time.perf_counter() - t0) * 1e3
+            t0 = time.perf_counter()
+            g = grounder or self.grounder
+            grounding = g.ground(observation, affordance, grounding_context)
+            timings["ground"] = (time.perf_counter() - t0) * 1e3
+        t0 = time.perf_counter()
+        valid = observation.valid_depth
+        scene_pts = observation.points_cam()
+        if grounding is not None:
+            obj_mask = grounding.object_mask.astype(bool) & valid
+            part_mask = grounding.part_mask.astype(bool) & valid
+            object_pts = observation.points_cam(obj_mask) if obj_mask.any() else np.zeros((0, 3))
+            part_pts = observation.points_cam(part_mask) if part_mask.any() else np.zeros((0, 3))
+        else:
+            object_pts = part_pts = None
+        if cfg.cloud == "scene" or grounding is None:
+            target_pts = scene_cloud_without_support(scene_pts, observation.T_world_camera, cfg.workspace_world,
+                                                     cfg.remove_support_plane)
+        elif cfg.cloud == "object":
+            target_pts = object_pts
+        else:
+            target_pts = part_pts
+        timings["cloud"] = (time.perf_counter() - t0) * 1e3
+
+        def _result(grasps: Grasps, failure: str | None, message: str, n: int = 0) -> PlanResult:
+            return PlanResult(affordance, grounding, grasps, timings, observation, backends, failure, message, n)
+
+        if grounding is not None and cfg.cloud == "part" and len(part_pts) == 0:
+            return _result(Grasps.empty(), "no_part",
+                           f"the part '{affordance.part}' of the {affordance.object} has no valid depth in view")
+        if target_pts is None or len(target_pts) == 0:
+            return _result(Grasps.empty(), "no_object", "the target cloud is empty (the mask covers no valid depth)")
+        context = GraspContext(points_cam=target_pts, scene_points_cam=scene_pts,
+                               T_world_camera=observation.T_world_camera, object_points_cam=object_pts,
+                               extra={"part_points_cam": part_pts, "instruction": instruction,
+                                      **(extra or {})})
+        t0 = time.perf_counter()
+        grasps = self.generator.propose(context)
+        timings["grasp"] = (time.perf_counter() - t0) * 1e3
+        n = len(grasps)
+        if n == 0:
+            return _result(grasps, "no_grasp", "no grasp found: " + str(grasps.info.get("reason", "none proposed")))
+        t0 = time.perf_counter()
+        ranked = self.selector.select(grasps, grounding, observation, context)
+        timings["select"] = (time.perf_counter() - t0) * 1e3
+        if len(ranked) == 0:
+            return _result(ranked, "no_grasp", "no grasp survived selection: "
+                           + str(ranked.info.get("reason", "all rejected")), n)
+        return _result(ranked, None, "", n)
