@@ -7,8 +7,8 @@
     GET  /healthz   -> {"status": "ok", "version": ...}
 """
 
-from __future__ import annotations
-
+# No ``from __future__ import annotations`` here: FastAPI resolves the endpoint's annotations at
+# runtime, and UploadFile is imported inside create_app (lazily, as an extra).
 import tempfile
 import threading
 from pathlib import Path
@@ -19,7 +19,7 @@ _LOCK = threading.Lock()
 
 
 def create_app(default_reasoner: str = "knowledge"):
-    fastapi = require("fastapi", "serve")
+    require("fastapi", "serve")
     require("multipart", "serve", "python-multipart")
     from fastapi import FastAPI, File, Form, UploadFile
     from fastapi.responses import JSONResponse

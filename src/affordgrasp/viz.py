@@ -163,14 +163,18 @@ def write_grasp_html(path: str | Path, points_cam: np.ndarray, colours: np.ndarr
     pts = np.asarray(points_cam, dtype=float)
     idx = rng.permutation(len(pts))[:max_points] if len(pts) > max_points else np.arange(len(pts))
     pts = pts[idx]
+    import plotly.io as pio
+
     fig = go.Figure()
     if colours is not None:
         c = np.asarray(colours)[idx]
         cstr = [f"rgb({r},{g},{b})" for r, g, b in c.astype(int)]
     else:
         cstr = "grey"
-    fig.add_trace(go.Scatter3d(x=pts[:, 0], y=pts[:, 1], z=pts[:, 2], mode="markers",
-                               marker=dict(size=1.5, color=cstr), name="scene cloud"))
+    # the cloud trace is added as a plain dict after validation: plotly validates per-point colour
+    # strings one by one (~2 s for 30k points)
+    cloud_trace = dict(type="scatter3d", x=pts[:, 0], y=pts[:, 1], z=pts[:, 2], mode="markers",
+                       marker=dict(size=1.5, color=cstr), name="scene cloud")
     if part_points_cam is not None and len(part_points_cam):
         pp = np.asarray(part_points_cam)[:5000]
         fig.add_trace(go.Scatter3d(x=pp[:, 0], y=pp[:, 1], z=pp[:, 2], mode="markers",
@@ -190,7 +194,9 @@ def write_grasp_html(path: str | Path, points_cam: np.ndarray, colours: np.ndarr
                       scene=dict(aspectmode="data", camera=dict(up=dict(x=0, y=-1, z=0),
                                                                 eye=dict(x=0, y=0, z=-1.5))),
                       margin=dict(l=0, r=0, t=30, b=0))
-    fig.write_html(str(path), include_plotlyjs=True, full_html=True)
+    doc = fig.to_dict()
+    doc["data"].insert(0, cloud_trace)
+    pio.write_html(doc, str(path), include_plotlyjs=True, full_html=True, validate=False)
 
 
 def write_gif(path: str | Path, frames: list[np.ndarray], fps: int = 10) -> None:
