@@ -1,0 +1,507 @@
+"""Training-free analytic grasp generator (``--grasp antipodal``).
+
+Pipeline (all vectorised numpy / scipy):
+
+1. Validate and subsample the target cloud (voxel grid) and the scene cloud
+   (cropped around the target, voxel grid).
+2. Normals by PCA of k nearest neighbours, oriented towards the camera.
+3. Candidates from two sources, on seed points of the *target* cloud:
+
+   * antipodal pairs: from each seed p, points q near the line p - t n_p (the
+     ray into the object) with an opposing normal, both normals inside the
+     friction cone (half-angle atan(mu)) of the closing axis q - p and the
+     distance inside the gripper's width limits; the fingertip centre at the
+     pair midpoint, several approach directions perpendicular to the closing
+     axis, starting from the one closest to gravity (top-down);
+   * closing-region frames (single views rarely show both sides of a part):
+     top-down and along -normal approaches at the seed, rotated about the
+     approach, centre a little below the surface.
+
+4. Every candidate is evaluated with the Panda box model
+   (:func:`collision.evaluate_candidates`): the points between the fingers
+   give the contacts and the width, the candidate is re-centred on them,
+   the palm and the swept fingers must be free of *scene* points (table and
+   other objects included), the closing region must hold target points, and
+   (when the camera pose is known) the fingertips must stay above the table.
+5. Score in [0, 1]: friction-cone alignment of the contact normals, width
+   margin, support (target points between the fingers), approach vs
+   gravity (top-down preferred) and contact depth on the finger pads; then
+   non-maximum suppression.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass, fields
+
+import numpy as np
+from scipy.spatial import cKDTree
+
+from ..errors import ConfigError, InputError
+from ..types import GRIPPER_DEPTH_M, GRIPPER_MAX_WIDTH_M, Grasps
+from .base import GraspContext
+from .collision import PANDA_HAND, evaluate_candidates, lowest_point_z, palm_and_sweep_collision
+from .normals import as_cloud, estimate_normals, voxel_downsample
+
+#: Fewer target points than this give an empty result (not an error).
+MIN_POINTS = 20
+
+
+@dataclass
+class AntipodalConfig:
+    """Configuration of the antipodal generator (metres, radians where noted).
+
+    friction_mu: Coulomb friction coefficient of the friction cone (half-angle atan(mu)).
+    min_width_m / max_width_m: object width the fingers may close on.
+    open_margin_m: clearance on each side when the hand opens before the approach.
+    target_voxel_m / scene_voxel_m: voxel edge for subsampling the clouds.
+    palm_voxel_m: coarser voxel of the obstacle cloud for the palm / approach-sweep test.
+    scene_crop_m: scene points farther than this from the target's bounding box are ignored.
+    num_seeds: seed points sampled on the target cloud.
+    pairs_per_seed: antipodal partners kept per seed.
+    line_radius_m: how far from the seed's inward ray a partner point may lie.
+    approach_angles_deg: rotations about the closing axis tried for each pair (0 = closest to top-down).
+    region_angles: closing-axis rotations about the approach for the closing-region frames.
+    region_depths_m: fingertip centre below the seed surface for closing-region frames.
+    side_azimuths: horizontal approach directions tried at each seed (0 = none).
+    side_depth_m: fingertip centre this far inside the surface (along -normal) for side approaches.
+    side_elevations_deg: downward tilts of the side approaches (0 = horizontal).
+    side_trigger: side approaches are tried only when fewer grasps than this survive the others.
+    normal_k: neighbours for the PCA normals.
+    min_support: target points needed between the fingers.
+    contacts_on_target: both first contacts (the outermost points between the fingers) must be target points.
+    table_clearance_m: fingertips must stay this far above the table (when the camera pose is known).
+    table_band_m: scene points this close above the table plane count as table, not obstacles.
+    max_raise_m: candidates whose hand would dip below the table are raised by up to this much.
+    torque_scale_m: with ``context.object_points_cam``, grasps whose closing line passes farther than
+        this (horizontally) from the object's centroid get no stability credit (gravity torque).
+    max_grasps: grasps returned (best first).
+    max_stage2: batch size of the palm and approach-sweep check (best preliminary score first).
+    min_survivors: batches stop once this many candidates passed every check.
+    ik_checks: when ``context.extra["reachable"](T_camera_grasp) -> bool`` is given (a robot's IK),
+        the best grasps up to this many are checked and only the reachable ones are returned.
+    nms_dist_m / nms_angle_deg: non-maximum suppression radius (centre) and angle (approach).
+    seed: RNG seed (deterministic sampling).
+    """
+
+    friction_mu: float = 0.4
+    min_width_m: float = 0.002
+    max_width_m: float = GRIPPER_MAX_WIDTH_M - 0.004
+    open_margin_m: float = 0.01
+    target_voxel_m: float = 0.003
+    scene_voxel_m: float = 0.005
+    palm_voxel_m: float = 0.006
+    scene_crop_m: float = 0.16
+    max_target_points: int = 1500
+    max_scene_points: int = 5000
+    num_seeds: int = 24
+    pairs_per_seed: int = 2
+    line_radius_m: float = 0.004
+    approach_angles_deg: tuple = (0.0, 30.0, -30.0, 60.0, -60.0, 90.0, -90.0)
+    region_angles: int = 4
+    region_depths_m: tuple = (0.01, 0.025)
+    side_azimuths: int = 12
+    side_depth_m: float = 0.006
+    side_elevations_deg: tuple = (5.0, 12.0, 18.0)
+    side_trigger: int = 8
+    normal_k: int = 12
+    min_support: int = 3
+    contacts_on_target: bool = True
+    table_clearance_m: float = 0.001
+    table_band_m: float = 0.003
+    max_raise_m: float = 0.04
+    torque_scale_m: float = 0.06
+    max_grasps: int = 100
+    max_stage2: int = 120
+    min_survivors: int = 40
+    ik_checks: int = 40
+    nms_dist_m: float = 0.006
+    nms_angle_deg: float = 15.0
+    seed: int = 0
+
+    def __post_init__(self) -> None:
+        if not (self.friction_mu > 0):
+            raise ConfigError(f"antipodal: friction_mu must be > 0, got {self.friction_mu}")
+        if not (0 < self.min_width_m < self.max_width_m <= GRIPPER_MAX_WIDTH_M):
+            raise ConfigError("antipodal: need 0 < min_width_m < max_width_m <= "
+                              f"{GRIPPER_MAX_WIDTH_M} (got {self.min_width_m}, {self.max_width_m})")
+        for name in ("num_seeds", "max_grasps", "normal_k", "max_target_points", "max_scene_points"):
+            if int(getattr(self, name)) <= 0:
+                raise ConfigError(f"antipodal: {name} must be a positive integer")
+        for name in ("target_voxel_m", "scene_voxel_m", "line_radius_m", "scene_crop_m"):
+            if not getattr(self, name) > 0:
+                raise ConfigError(f"antipodal: {name} must be > 0")
+
+
+def _unit(v: np.ndarray) -> np.ndarray:
+    return v / np.maximum(np.linalg.norm(v, axis=-1, keepdims=True), 1e-12)
+
+
+def _rotate_about(v: np.ndarray, axis: np.ndarray, angle: float) -> np.ndarray:
+    """Rodrigues rotation of (N, 3) vectors about (N, 3) unit axes by ``angle`` rad."""
+    c, s = np.cos(angle), np.sin(angle)
+    return v * c + np.cross(axis, v) * s + axis * np.einsum("ni,ni->n", axis, v)[:, None] * (1 - c)
+
+
+def _frames(approach: np.ndarray, closing: np.ndarray) -> np.ndarray:
+    """(N, 3, 3) rotations with columns x = closing (orthogonalised), y = z cross x, z = approach."""
+    z = _unit(approach)
+    x = _unit(closing - z * np.einsum("ni,ni->n", closing, z)[:, None])
+    y = np.cross(z, x)
+    return np.stack([x, y, z], axis=2)
+
+
+def gravity_in_camera(T_world_camera: np.ndarray | None) -> np.ndarray:
+    """Unit gravity direction in the camera frame (camera +y when the pose is unknown)."""
+    if T_world_camera is None:
+        return np.array([0.0, 1.0, 0.0])
+    R = np.asarray(T_world_camera, dtype=float)[:3, :3]
+    return _unit(R.T @ np.array([0.0, 0.0, -1.0]))
+
+
+def estimate_table_height(scene_pts_cam: np.ndarray, T_world_camera: np.ndarray | None,
+                          bin_m: float = 0.004) -> float | None:
+    """Height (world z, metres) of the dominant horizontal plane of the scene, or None."""
+    if T_world_camera is None or len(scene_pts_cam) < 50:
+        return None
+    T = np.asarray(T_world_camera, dtype=float)
+    step = max(1, len(scene_pts_cam) // 20000)
+    zw = scene_pts_cam[::step] @ T[2, :3] + T[2, 3]
+    lo, hi = np.percentile(zw, [0.5, 99.5])
+    if hi - lo < bin_m:
+        return float(np.median(zw))
+    hist, edges = np.histogram(zw, bins=max(1, int(np.ceil((hi - lo) / bin_m))), range=(lo, hi))
+    k = int(hist.argmax())
+    sel = (zw >= edges[k]) & (zw <= edges[k + 1])
+    # only trust a plane that holds a fair share of the points
+    if sel.sum() < 0.15 * len(zw):
+        return None
+    return float(np.median(zw[sel]))
+
+
+class AntipodalGenerator:
+    """Antipodal grasp generator; ``AntipodalGenerator(**AntipodalConfig fields)``.
+
+    ``propose(context)`` returns :class:`Grasps` in the camera frame (gripper
+    convention of :mod:`affordgrasp.types`), best first, ``width_m`` the
+    object width between the contacts (open to ``width_m + 2 *
+    info['open_margin_m']`` before the approach). ``info`` holds ``reason``
+    when empty, candidate counts and ``time_ms``.
+    """
+
+    name = "antipodal"
+
+    def __init__(self, **config) -> None:
+        known = {f.name for f in fields(AntipodalConfig)}
+        unknown = sorted(set(config) - known)
+        if unknown:
+            raise ConfigError(f"antipodal: unknown option(s) {', '.join(unknown)}; known: {', '.join(sorted(known))}")
+        self.config = AntipodalConfig(**config)
+
+    # ------------------------------------------------------------------
+    def propose(self, context: GraspContext) -> Grasps:
+        t0 = time.perf_counter()
+        cfg = self.config
+        if not isinstance(context, GraspContext):
+            raise InputError("antipodal: propose() needs a GraspContext")
+        target = as_cloud(context.points_cam, "target points")
+        scene = as_cloud(context.scene_points_cam, "scene points")
+        obj = None
+        if context.object_points_cam is not None:
+            obj = as_cloud(context.object_points_cam, "object points")
+        if len(target) == 0:
+            return self._empty("empty cloud: the target mask has no depth", t0)
+        if len(target) < MIN_POINTS:
+            return self._empty(f"too few target points ({len(target)} < {MIN_POINTS})", t0)
+        if context.T_world_camera is not None:
+            T = np.asarray(context.T_world_camera, dtype=float)
+            if T.shape != (4, 4) or not np.all(np.isfinite(T)):
+                raise InputError("antipodal: T_world_camera must be a finite 4x4 matrix")
+        rng = np.random.default_rng(cfg.seed)
+
+        tgt = voxel_downsample(target, cfg.target_voxel_m, cfg.max_target_points, cfg.seed)
+        if len(tgt) < 4:
+            return self._empty("too few target points after subsampling", t0)
+        if len(scene) == 0:
+            scene = target
+        lo = tgt.min(axis=0) - cfg.scene_crop_m
+        hi = tgt.max(axis=0) + cfg.scene_crop_m
+        keep = (scene[:, 2] >= lo[2]) & (scene[:, 2] <= hi[2])
+        scene = scene[keep]
+        keep = (scene[:, 0] >= lo[0]) & (scene[:, 0] <= hi[0]) & (scene[:, 1] >= lo[1]) & (scene[:, 1] <= hi[1])
+        scene = scene[keep]
+        table_z = context.extra.get("table_z_world") if isinstance(context.extra, dict) else None
+        if table_z is None:
+            table_z = estimate_table_height(scene, context.T_world_camera)
+        if table_z is not None and context.T_world_camera is not None:
+            # the table is handled analytically (fingertips above its plane); drop it from the obstacles
+            T = np.asarray(context.T_world_camera, dtype=float)
+            zw = scene @ T[2, :3] + T[2, 3]
+            scene = scene[zw > table_z + cfg.table_band_m]
+        scn = voxel_downsample(scene, cfg.scene_voxel_m, cfg.max_scene_points, cfg.seed + 1)
+        # the target must be part of the collision cloud even when the caller forgot it
+        scn = np.concatenate([scn, tgt]) if len(scn) == 0 else scn
+        d_t, _ = cKDTree(tgt).query(scn, k=1, distance_upper_bound=cfg.scene_voxel_m)
+        scn_is_target = np.isfinite(d_t)
+        if not scn_is_target.any():
+            scn = np.concatenate([scn, tgt])
+            scn_is_target = np.r_[scn_is_target, np.ones(len(tgt), bool)]
+
+        g = gravity_in_camera(context.T_world_camera)
+        t_normals, _ = estimate_normals(tgt, cfg.normal_k)
+        s_tree = cKDTree(scn)
+
+        n_seeds = min(cfg.num_seeds, len(tgt))
+        seeds = rng.choice(len(tgt), n_seeds, replace=False)
+        cos_cone = float(np.cos(np.arctan(cfg.friction_mu)))
+
+        R_list, c_list, src_list = [], [], []
+        # -- source 1: antipodal pairs ----------------------------------
+        p = tgt[seeds]
+        n_p = t_normals[seeds]
+        t_tree = cKDTree(tgt)
+        pairs = cKDTree(p).sparse_distance_matrix(t_tree, cfg.max_width_m, output_type="ndarray")
+        n_pairs = 0
+        if len(pairs):
+            i = pairs["i"].astype(int)
+            j = pairs["j"].astype(int)
+            d = tgt[j] - p[i]
+            dist = np.linalg.norm(d, axis=1)
+            ok = dist > cfg.min_width_m
+            i, j, d, dist = i[ok], j[ok], d[ok], dist[ok]
+            x = d / dist[:, None]
+            t_along = -np.einsum("ni,ni->n", d, n_p[i])
+            perp = np.linalg.norm(d + t_along[:, None] * n_p[i], axis=1)
+            a_p = -np.einsum("ni,ni->n", x, n_p[i])          # force at p pushes along +x into the surface
+            a_q = np.einsum("ni,ni->n", x, t_normals[j])     # force at q pushes along -x
+            ok = (t_along > 0) & (perp < cfg.line_radius_m + 0.1 * t_along) & \
+                 (a_p > cos_cone) & (a_q > cos_cone)
+            i, j, x, a = i[ok], j[ok], x[ok], (a_p + a_q)[ok]
+            if len(i):
+                order = np.lexsort((-a, i))
+                i, j, x = i[order], j[order], x[order]
+                first = np.r_[0, np.flatnonzero(np.diff(i)) + 1]
+                rank = np.arange(len(i)) - np.repeat(first, np.diff(np.r_[first, len(i)]))
+                keep = rank < cfg.pairs_per_seed
+                i, j, x = i[keep], j[keep], x[keep]
+                n_pairs = len(i)
+                mid = 0.5 * (p[i] + tgt[j])
+                z0 = g[None, :] - x * (x @ g)[:, None]
+                deg = np.linalg.norm(z0, axis=1) < 1e-3
+                z0[deg] = np.cross(x[deg], [1.0, 0.0, 0.0])
+                z0 = _unit(z0)
+                for ang in cfg.approach_angles_deg:
+                    z = _rotate_about(z0, x, np.deg2rad(ang))
+                    R_list.append(_frames(z, x))
+                    c_list.append(mid)
+                    src_list.append(np.zeros(len(mid), int))
+        # -- source 2: closing-region frames ----------------------------
+        approaches = [np.tile(g, (n_seeds, 1))]
+        inward = -n_p
+        tilt = inward @ g
+        use = (tilt > 0.2) & (tilt < 0.95)
+        if use.any():
+            approaches.append(np.where(use[:, None], inward, np.nan))
+        ref = np.cross(g, [1.0, 0.0, 0.0])
+        if np.linalg.norm(ref) < 1e-3:
+            ref = np.cross(g, [0.0, 0.0, 1.0])
+        ref = _unit(ref)
+        for z in approaches:
+            valid = np.all(np.isfinite(z), axis=1)
+            if not valid.any():
+                continue
+            zz = z[valid]
+            pp = p[valid]
+            x0 = ref[None, :] - zz * (zz @ ref)[:, None]
+            bad = np.linalg.norm(x0, axis=1) < 1e-3
+            x0[bad] = np.cross(zz[bad], [0.0, 1.0, 0.0])
+            x0 = _unit(x0)
+            for k in range(cfg.region_angles):
+                xk = _rotate_about(x0, zz, np.pi * k / cfg.region_angles)
+                Rk = _frames(zz, xk)
+                for dep in cfg.region_depths_m:
+                    R_list.append(Rk)
+                    c_list.append(pp + dep * zz)
+                    src_list.append(np.ones(len(pp), int))
+        # horizontal approaches from several azimuths, closing horizontal (parts under overhangs: stems)
+        side_R: list[np.ndarray] = []
+        side_c: list[np.ndarray] = []
+        if cfg.side_azimuths > 0:
+            ref2 = np.cross(g, ref)
+            centre_side = p - cfg.side_depth_m * n_p
+            for k in range(cfg.side_azimuths):
+                ang = 2 * np.pi * k / cfg.side_azimuths
+                horiz_dir = np.cos(ang) * ref + np.sin(ang) * ref2
+                xdir = np.cross(g, horiz_dir)
+                for elev in cfg.side_elevations_deg:
+                    e = np.deg2rad(elev)
+                    zdir = np.cos(e) * horiz_dir + np.sin(e) * g
+                    Rk = _frames(np.tile(zdir, (n_seeds, 1)), np.tile(xdir, (n_seeds, 1)))
+                    side_R.append(Rk)
+                    side_c.append(centre_side)
+        if not R_list and not side_R:
+            return self._empty("no candidate frames", t0)
+        T_wc = None if context.T_world_camera is None else np.asarray(context.T_world_camera, dtype=float)
+        use_table = table_z is not None and T_wc is not None
+        palm_cloud = voxel_downsample(scn, cfg.palm_voxel_m)
+
+        def evaluate(R: np.ndarray, centres: np.ndarray):
+            """Stage 1 (closing region, fingers, table) and stage 2 (palm, approach sweep) -> (valid, ev, centres)."""
+            centres = centres.copy()
+            if use_table:
+                # raise candidates whose hand would dip below the table
+                low = lowest_point_z(R, centres, np.full(len(R), PANDA_HAND.max_width_m), -g) + T_wc[2, 3]
+                deficit = table_z + cfg.table_clearance_m + 1e-4 - low
+                fix = (deficit > 0) & (deficit < cfg.max_raise_m)
+                centres[fix] -= deficit[fix][:, None] * g[None, :]
+            ev = evaluate_candidates(R, centres, scn, scn_is_target, PANDA_HAND, cfg.open_margin_m,
+                                     cfg.min_width_m, tree=s_tree)
+            valid = ev["valid"] & (ev["width_m"] <= cfg.max_width_m) & (ev["support"] >= cfg.min_support)
+            if cfg.contacts_on_target:
+                on_t = np.zeros(len(valid), bool)
+                has = (ev["i_neg"] >= 0) & (ev["i_pos"] >= 0)
+                on_t[has] = scn_is_target[ev["i_neg"][has]] & scn_is_target[ev["i_pos"][has]]
+                ev["reason"][valid & ~on_t] = 3
+                valid &= on_t
+            fixed = centres + R[:, :, 0] * ev["shift_x"][:, None]
+            if use_table and valid.any():
+                # world z of a camera-frame point p is (-g) . p + T[2, 3]
+                low = lowest_point_z(R, fixed, ev["open_m"], -g) + T_wc[2, 3]
+                valid &= low > table_z + cfg.table_clearance_m
+            if valid.any():
+                pre = ev["support"] * 0.02 + np.clip(R[:, :, 2] @ g, 0, 1)
+                cand_idx = np.flatnonzero(valid)
+                cand_idx = cand_idx[np.argsort(-pre[cand_idx], kind="stable")]
+                valid[:] = False
+                survivors = 0
+                # in batches, best preliminary score first, until enough survive
+                for a in range(0, len(cand_idx), cfg.max_stage2):
+                    batch = cand_idx[a:a + cfg.max_stage2]
+                    hit = palm_and_sweep_collision(R[batch], fixed[batch], ev["open_m"][batch], palm_cloud,
+                                                   PANDA_HAND)
+                    valid[batch[~hit]] = True
+                    ev["reason"][batch[hit]] = 4
+                    survivors += int((~hit).sum())
+                    if survivors >= cfg.min_survivors:
+                        break
+            return valid, ev, fixed
+
+        parts = []
+        if R_list:
+            R1 = np.concatenate(R_list)
+            parts.append((R1, *evaluate(R1, np.concatenate(c_list)), np.concatenate(src_list)))
+        out = self._finish(parts, context, cfg, scn, s_tree, obj, g, cos_cone, n_pairs, table_z, t0)
+        if side_R and len(out) < cfg.side_trigger:
+            # few (reachable) grasps from above: add side approaches and rank everything again
+            R2 = np.concatenate(side_R)
+            parts.append((R2, *evaluate(R2, np.concatenate(side_c)), np.full(len(R2), 2)))
+            out = self._finish(parts, context, cfg, scn, s_tree, obj, g, cos_cone, n_pairs, table_z, t0)
+        return out
+
+    # ------------------------------------------------------------------
+    def _finish(self, parts, context, cfg, scn, s_tree, obj, g, cos_cone, n_pairs, table_z, t0) -> Grasps:
+        """Score, suppress and (with a reachability callback) filter the evaluated candidates."""
+        if not parts:
+            return self._empty("no candidate frames", t0)
+        R = np.concatenate([q[0] for q in parts])
+        valid = np.concatenate([q[1] for q in parts])
+        ev = {k: np.concatenate([q[2][k] for q in parts]) for k in parts[0][2]}
+        centres_fixed = np.concatenate([q[3] for q in parts])
+        source = np.concatenate([q[4] for q in parts])
+        n_cand = len(R)
+        counts = {"candidates": int(n_cand), "antipodal_pairs": int(n_pairs),
+                  "valid": int(valid.sum()),
+                  "rejected": {name: int((ev["reason"] == code).sum()) for code, name in
+                               ((1, "empty_region"), (2, "width"), (3, "no_target"), (4, "collision"))}}
+        if not valid.any():
+            g_empty = self._empty("no collision-free antipodal grasp on the target", t0)
+            g_empty.info.update(counts)
+            return g_empty
+
+        idx = np.flatnonzero(valid)
+        R, cen = R[idx], centres_fixed[idx]
+        width = ev["width_m"][idx]
+        ineg, ipos = ev["i_neg"][idx], ev["i_pos"][idx]
+        support, cz = ev["support"][idx], ev["contact_z"][idx]
+        x = R[:, :, 0]
+        z = R[:, :, 2]
+        c_neg, c_pos = scn[ineg], scn[ipos]
+        # friction alignment: contact normal vs closing axis (outward normals: n_neg . x < 0)
+        n_neg, _ = estimate_normals(scn, cfg.normal_k, tree=s_tree, query=c_neg)
+        n_pos, _ = estimate_normals(scn, cfg.normal_k, tree=s_tree, query=c_pos)
+        al_neg = -np.einsum("ni,ni->n", n_neg, x)
+        al_pos = np.einsum("ni,ni->n", n_pos, x)
+        # with single views a contact normal is often unobserved / grazing: take |.|
+        al = 0.5 * (np.clip(np.abs(al_neg), 0, 1) + np.clip(np.abs(al_pos), 0, 1))
+        s_align = np.clip((al - 0.5) / (cos_cone - 0.5 + 1e-9), 0.0, 1.0)
+        s_width = np.clip((cfg.max_width_m - width) / 0.015, 0, 1) * np.clip((width - cfg.min_width_m) / 0.004, 0, 1)
+        s_support = np.clip(support / 25.0, 0, 1)
+        s_grav = np.clip(z @ g, 0, 1)
+        s_depth = 1.0 - np.clip(np.abs(cz - (-0.005)) / 0.03, 0, 1)
+        score = 0.3 * s_align + 0.1 * s_width + 0.2 * s_support + 0.25 * s_grav + 0.15 * s_depth
+        if obj is not None and len(obj) >= MIN_POINTS:
+            # gravity torque about the closing line: horizontal distance of the object's centroid
+            # (a centre-of-mass proxy) from the line through the contacts
+            com = obj.mean(axis=0)
+            rel = com[None, :] - cen
+            perp = rel - x * np.einsum("ni,ni->n", rel, x)[:, None]
+            perp_h = perp - g[None, :] * (perp @ g)[:, None]
+            s_torque = 1.0 - np.clip(np.linalg.norm(perp_h, axis=1) / cfg.torque_scale_m, 0, 1)
+            score = 0.85 * score + 0.15 * s_torque
+        score = np.clip(score, 0, 1)
+
+        keep = self._nms(cen, z, score, cfg.nms_dist_m, np.cos(np.deg2rad(cfg.nms_angle_deg)), cfg.max_grasps)
+        R, cen, width, score = R[keep], cen[keep], width[keep], score[keep]
+        contacts = np.stack([c_neg[keep], c_pos[keep]], axis=1)
+        poses = np.zeros((len(keep), 4, 4))
+        poses[:, :3, :3] = R
+        poses[:, :3, 3] = cen - GRIPPER_DEPTH_M * R[:, :, 2]
+        poses[:, 3, 3] = 1.0
+        out = Grasps(poses, width, score, contacts, "camera")
+        reach = context.extra.get("reachable") if isinstance(context.extra, dict) else None
+        n_checked = 0
+        if callable(reach) and cfg.ik_checks > 0:
+            ok = []
+            for k in np.argsort(-out.score, kind="stable")[: cfg.ik_checks]:
+                n_checked += 1
+                try:
+                    good = bool(reach(out.poses[k]))
+                except Exception:  # noqa: BLE001 - a broken callback must not lose the grasps
+                    good = True
+                if good:
+                    ok.append(int(k))
+            if not ok:
+                g_empty = self._empty(f"no reachable grasp among the best {n_checked}", t0)
+                g_empty.info.update(counts)
+                return g_empty
+            out = out.index(np.asarray(ok))
+        counts["ik_checked"] = n_checked
+        out.info.update(counts)
+        out.info.update({"open_margin_m": cfg.open_margin_m, "generator": self.name,
+                         "from_pairs": int((source[idx][keep] == 0).sum()),
+                         "table_z_world": table_z,
+                         "time_ms": 1000 * (time.perf_counter() - t0)})
+        return out
+
+    # ------------------------------------------------------------------
+    @staticmethod
+    def _nms(centres: np.ndarray, approach: np.ndarray, score: np.ndarray, dist_m: float, cos_ang: float,
+             max_keep: int) -> np.ndarray:
+        order = np.argsort(-score, kind="stable")
+        kept: list[int] = []
+        for o in order:
+            if kept:
+                kc = centres[kept]
+                close = np.linalg.norm(kc - centres[o], axis=1) < dist_m
+                if close.any() and np.any(approach[kept][close] @ approach[o] > cos_ang):
+                    continue
+            kept.append(int(o))
+            if len(kept) >= max_keep:
+                break
+        return np.asarray(kept, dtype=int)
+
+    def _empty(self, reason: str, t0: float) -> Grasps:
+        g = Grasps.empty("camera", reason)
+        g.info["generator"] = self.name
+        g.info["time_ms"] = 1000 * (time.perf_counter() - t0)
+        return g

@@ -1,0 +1,244 @@
+"""Box model of the Franka Panda hand and a vectorised closing-region /
+collision test against point clouds.
+
+Coordinates in this module are in the *fingertip frame*: the gripper frame of
+:mod:`affordgrasp.types` shifted by ``GRIPPER_DEPTH_M`` along +z, so that the
+origin is the point between the fingertips, +z the approach, +x the closing
+direction. Dimensions come from the collision meshes of pybullet_data's
+``franka_panda`` (hand: 0.21 m along the closing axis, 0.063 m across,
+fingers 0.054 m long starting 0.0584 m from the URDF hand frame, whose grasp
+target, our fingertip centre, is 0.105 m from it: the fingertips reach 7 mm
+beyond the centre).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+from scipy.spatial import cKDTree
+
+from ..types import GRIPPER_MAX_WIDTH_M
+
+#: Distance from the URDF ``panda_hand`` frame to the fingertip centre (its grasp target), metres.
+HAND_TO_CENTRE_M = 0.105
+
+
+@dataclass(frozen=True)
+class GripperModel:
+    """Panda hand as three boxes, metres, in the fingertip frame.
+
+    finger_z_m: (start, end) of a finger along the approach axis relative to the
+    fingertip centre. finger_width_m: finger size across (y). finger_thickness_m:
+    finger size along the closing axis, outward from its inner face.
+    palm_*: the hand body box. wrist_*: the flange and last arm link behind the hand
+    (a box used only against the table plane). approach_sweep_m: how far back along -z the
+    fingers travel during the straight approach (checked as part of the finger
+    boxes). clearance_m: points closer than this to a box count as inside.
+    """
+
+    finger_z_m: tuple[float, float] = (0.0584 - HAND_TO_CENTRE_M, 0.1122 - HAND_TO_CENTRE_M)
+    finger_width_m: float = 0.021
+    finger_thickness_m: float = 0.02
+    palm_half_x_m: float = 0.105
+    palm_half_y_m: float = 0.032
+    palm_z_m: tuple[float, float] = (-0.026 - HAND_TO_CENTRE_M, 0.066 - HAND_TO_CENTRE_M)
+    approach_sweep_m: float = 0.10
+    clearance_m: float = 0.002
+    wrist_half_m: float = 0.045
+    wrist_z_m: tuple[float, float] = (-0.026 - HAND_TO_CENTRE_M - 0.12, -0.026 - HAND_TO_CENTRE_M)
+    max_width_m: float = GRIPPER_MAX_WIDTH_M
+
+    def boxes(self, open_width_m: float) -> dict[str, np.ndarray]:
+        """Axis-aligned boxes (2, 3) [min, max] of palm and fingers at an opening (fingertip frame)."""
+        h = open_width_m / 2.0
+        fy = self.finger_width_m / 2.0
+        z0, z1 = self.finger_z_m
+        return {
+            "palm": np.array([[-self.palm_half_x_m, -self.palm_half_y_m, self.palm_z_m[0]],
+                              [self.palm_half_x_m, self.palm_half_y_m, self.palm_z_m[1]]]),
+            "finger_pos": np.array([[h, -fy, z0], [h + self.finger_thickness_m, fy, z1]]),
+            "finger_neg": np.array([[-h - self.finger_thickness_m, -fy, z0], [-h, fy, z1]]),
+        }
+
+
+PANDA_HAND = GripperModel()
+
+
+def _local_pairs(tree: cKDTree, pts: np.ndarray, R: np.ndarray, centres: np.ndarray,
+                 probe_z_m: float, radius_m: float):
+    """Scene points near each candidate, in that candidate's fingertip frame.
+
+    Finds the points within ``radius_m`` of ``centre + probe_z_m * approach``
+    and returns (cand (P,), idx (P,), local (P, 3)) sorted by candidate.
+    """
+    probes = centres + probe_z_m * R[:, :, 2]
+    pairs = cKDTree(probes).sparse_distance_matrix(tree, radius_m, output_type="ndarray")
+    if len(pairs) == 0:
+        return np.zeros(0, np.int64), np.zeros(0, np.int64), np.zeros((0, 3))
+    cand = pairs["i"].astype(np.int64)
+    idx = pairs["j"].astype(np.int64)
+    d = pts[idx] - centres[cand]
+    local = np.einsum("pi,pij->pj", d, R[cand])
+    return cand, idx, local
+
+
+def evaluate_candidates(R: np.ndarray, centres: np.ndarray, scene_pts: np.ndarray,
+                        scene_is_target: np.ndarray, model: GripperModel = PANDA_HAND,
+                        open_margin_m: float = 0.01, min_width_m: float = 0.005,
+                        tree: cKDTree | None = None) -> dict[str, np.ndarray]:
+    """Closing region, width and finger collision of C candidate grasps (stage 1).
+
+    R: (C, 3, 3) gripper rotations (columns x closing, y, z approach), camera frame.
+    centres: (C, 3) fingertip centres (metres, camera frame). scene_pts: (S, 3)
+    the obstacle cloud (the whole scene near the target, the target included);
+    scene_is_target: (S,) bool, which of those points belong to the target.
+
+    For each candidate the *closing region* is the slab between the fingers at
+    full opening (|x| < max_width/2, |y| < finger_width/2, z over the finger
+    length). The scene points in it give the two first contacts (extremes along
+    x) and the width; the candidate is re-centred on them (``shift_x``). It is
+    valid when the width fits, the region holds target points and no scene
+    point lies in the finger boxes at the opening ``width + 2 * open_margin_m``
+    (capped at the max). The palm and the approach sweep are checked by
+    :func:`palm_and_sweep_collision` (stage 2, on the survivors).
+
+    Returns a dict of (C,) arrays: ``valid`` (bool), ``width_m``, ``open_m``,
+    ``shift_x`` (metres along x to re-centre), ``support`` (target points in
+    the region), ``region`` (scene points in the region), ``i_neg``/``i_pos``
+    (indices into scene_pts of the contacts, -1 if none), ``contact_z``
+    (mean z of the two contacts in the fingertip frame), ``reason`` (int code:
+    0 ok, 1 empty region, 2 too wide/narrow, 3 no target support, 4 collision).
+    """
+    C = len(centres)
+    out = {
+        "valid": np.zeros(C, bool), "width_m": np.zeros(C), "open_m": np.zeros(C), "shift_x": np.zeros(C),
+        "support": np.zeros(C, int), "region": np.zeros(C, int), "i_neg": -np.ones(C, int),
+        "i_pos": -np.ones(C, int), "contact_z": np.zeros(C), "reason": np.ones(C, int),
+    }
+    if C == 0 or len(scene_pts) == 0:
+        return out
+    S = np.asarray(scene_pts, float)
+    tree = tree if tree is not None else cKDTree(S)
+    is_t = np.asarray(scene_is_target, bool)
+    hw = model.max_width_m / 2.0
+    fy = model.finger_width_m / 2.0
+    fz0, fz1 = model.finger_z_m
+    clr = model.clearance_m
+    zc = 0.5 * (fz0 + fz1)
+    reach_x = hw + model.finger_thickness_m + clr
+    radius = float(np.sqrt(reach_x ** 2 + (fy + clr) ** 2 + (0.5 * (fz1 - fz0) + clr) ** 2))
+    cand, idx, loc = _local_pairs(tree, S, R, centres, zc, radius)
+    if len(cand) == 0:
+        return out
+    x, y, z = loc[:, 0], loc[:, 1], loc[:, 2]
+    region = (np.abs(y) < fy) & (z > fz0) & (z < fz1) & (np.abs(x) < hw)
+    n_region = np.bincount(cand[region], minlength=C)
+    has = n_region > 0
+    # extremes along x per candidate, and their point indices
+    big = 1e3
+    xr = np.where(region, x, big)
+    xmin = np.full(C, big)
+    np.minimum.at(xmin, cand, xr)
+    xr2 = np.where(region, x, -big)
+    xmax = np.full(C, -big)
+    np.maximum.at(xmax, cand, xr2)
+    is_min = region & (x == xmin[cand])
+    is_max = region & (x == xmax[cand])
+    i_neg = -np.ones(C, int)
+    i_pos = -np.ones(C, int)
+    i_neg[cand[is_min]] = idx[is_min]
+    i_pos[cand[is_max]] = idx[is_max]
+    cz = np.zeros(C)
+    cz_neg = np.zeros(C)
+    cz_pos = np.zeros(C)
+    cz_neg[cand[is_min]] = z[is_min]
+    cz_pos[cand[is_max]] = z[is_max]
+    cz = 0.5 * (cz_neg + cz_pos)
+    width = np.where(has, xmax - xmin, 0.0)
+    mid = np.where(has, 0.5 * (xmin + xmax), 0.0)
+    opening = np.minimum(model.max_width_m, width + 2 * open_margin_m)
+    fits = has & (width >= min_width_m) & (width <= opening - 2 * clr - 1e-6)
+    ax = np.abs(x - mid[cand])
+    ho = opening[cand] / 2.0
+    fing = ((np.abs(y) < fy + clr) & (z > fz0 - clr) & (z < fz1 + clr)
+            & (ax > ho - clr) & (ax < ho + model.finger_thickness_m + clr))
+    collide = np.bincount(cand[fing], minlength=C) > 0
+    sup = np.bincount(cand[region & is_t[idx]], minlength=C)
+    reason = np.where(~has, 1, np.where(~fits, 2, np.where(sup < 1, 3, np.where(collide, 4, 0))))
+    out.update({"valid": reason == 0, "width_m": width, "open_m": opening, "shift_x": mid, "support": sup,
+                "region": n_region, "i_neg": np.where(has, i_neg, -1), "i_pos": np.where(has, i_pos, -1),
+                "contact_z": cz, "reason": reason})
+    return out
+
+
+def palm_and_sweep_collision(R: np.ndarray, centres: np.ndarray, open_m: np.ndarray, scene_pts: np.ndarray,
+                             model: GripperModel = PANDA_HAND, tree: cKDTree | None = None) -> np.ndarray:
+    """(C,) bool: a scene point lies in the palm box or in the fingers' approach sweep.
+
+    centres: (C, 3) fingertip centres already re-centred between the contacts;
+    open_m: (C,) openings. The sweep is the finger boxes extended back along
+    -z by ``model.approach_sweep_m`` (the straight approach from the pre-grasp).
+    """
+    C = len(centres)
+    if C == 0 or len(scene_pts) == 0:
+        return np.zeros(C, bool)
+    S = np.asarray(scene_pts, float)
+    tree = tree if tree is not None else cKDTree(S)
+    clr = model.clearance_m
+    fz0, fz1 = model.finger_z_m
+    z_lo = min(model.palm_z_m[0], fz0 - model.approach_sweep_m) - clr
+    z_hi = fz1 + clr
+    zc = 0.5 * (z_lo + z_hi)
+    radius = float(np.sqrt((model.palm_half_x_m + clr) ** 2 + (model.palm_half_y_m + clr) ** 2
+                           + (0.5 * (z_hi - z_lo)) ** 2))
+    cand, _, loc = _local_pairs(tree, S, R, centres, zc, radius)
+    if len(cand) == 0:
+        return np.zeros(C, bool)
+    x, y, z = loc[:, 0], loc[:, 1], loc[:, 2]
+    ax, ay = np.abs(x), np.abs(y)
+    palm = ((ax < model.palm_half_x_m + clr) & (ay < model.palm_half_y_m + clr)
+            & (z > model.palm_z_m[0] - clr) & (z < model.palm_z_m[1] + clr))
+    ho = open_m[cand] / 2.0
+    sweep = ((ay < model.finger_width_m / 2 + clr) & (z > fz0 - model.approach_sweep_m - clr) & (z < fz1 + clr)
+             & (ax > ho - clr) & (ax < ho + model.finger_thickness_m + clr))
+    return np.bincount(cand[palm | sweep], minlength=C) > 0
+
+
+def box_corners(box: np.ndarray) -> np.ndarray:
+    """(8, 3) corners of an axis-aligned box given as (2, 3) [min, max]."""
+    lo, hi = box
+    return np.array([[x, y, z] for x in (lo[0], hi[0]) for y in (lo[1], hi[1]) for z in (lo[2], hi[2])])
+
+
+def lowest_point_z(R: np.ndarray, centres: np.ndarray, open_m: np.ndarray, up: np.ndarray,
+                   model: GripperModel = PANDA_HAND) -> np.ndarray:
+    """Lowest height (projection on ``up``, metres) of the finger, palm and wrist boxes for each grasp.
+
+    R: (C, 3, 3); centres: (C, 3) fingertip centres (already re-centred);
+    open_m: (C,) openings; up: (3,) unit vector opposite to gravity in the
+    same frame as R and centres. Used to keep the hand above the table plane.
+    """
+    C = len(centres)
+    if C == 0:
+        return np.zeros(0)
+    up = np.asarray(up, dtype=float)
+    # height of a local point (x, y, z) is c.up + x (X.up) + y (Y.up) + z (Z.up): minimise per box
+    cu = centres @ up
+    au = np.einsum("cij,i->cj", R, up)  # (C, 3): up-component of each gripper axis
+    h = open_m / 2.0
+    fy = model.finger_width_m / 2
+    lows = np.full(C, np.inf)
+    boxes = [
+        (h, h + model.finger_thickness_m, -fy, fy, *model.finger_z_m),
+        (-h - model.finger_thickness_m, -h, -fy, fy, *model.finger_z_m),
+        (np.full(C, -model.palm_half_x_m), np.full(C, model.palm_half_x_m), -model.palm_half_y_m,
+         model.palm_half_y_m, *model.palm_z_m),
+        (np.full(C, -model.wrist_half_m), np.full(C, model.wrist_half_m), -model.wrist_half_m,
+         model.wrist_half_m, *model.wrist_z_m),
+    ]
+    for x0, x1, y0, y1, z0, z1 in boxes:
+        low = cu + np.minimum(x0 * au[:, 0], x1 * au[:, 0]) + np.minimum(y0 * au[:, 1], y1 * au[:, 1]) \
+            + np.minimum(z0 * au[:, 2], z1 * au[:, 2])
+        lows = np.minimum(lows, low)
+    return lows

@@ -1,0 +1,238 @@
+"""Grasp selectors: rank a batch of grasps, the chosen one first.
+
+* ``paper`` (:class:`PaperSelector`): the AffordGrasp rule, argmax of
+  score / distance(grasp centre, centroid of the part-mask cloud).
+* ``top_score`` (:class:`TopScoreSelector`): argmax of the generator's score.
+* ``grid`` (:class:`GridSelector`): ThinkGrasp-style, the object box cut into
+  3x3 cells, the cell holding most part-mask pixels, the grasp whose projected
+  centre is nearest to that cell's centre (pixels).
+* ``ours`` (:class:`PartContactSelector`): both finger contacts on the part's
+  3D points, score / distance to the part centroid with a 1 cm floor, grasps
+  crowding the object's other parts down-weighted, and a reachability check
+  through ``context.extra["reachable"]``.
+
+Every selector returns a re-ordered (possibly filtered) :class:`Grasps`; its
+``info["selector"]`` names the rule and ``info["reason"]`` says why it is
+empty when it is.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+
+import numpy as np
+from scipy.spatial import cKDTree
+
+from ..errors import InputError
+from ..types import Grasps, Grounding, Observation
+from .base import GraspContext
+
+
+def _finish(grasps: Grasps, order: np.ndarray, name: str, **info) -> Grasps:
+    out = grasps.index(np.asarray(order, dtype=int))
+    out.info["selector"] = name
+    out.info.update(info)
+    return out
+
+
+def _empty(grasps: Grasps, name: str, reason: str) -> Grasps:
+    out = Grasps.empty(grasps.frame, reason)
+    out.info["selector"] = name
+    return out
+
+
+def part_points(grounding: Grounding | None, observation: Observation | None,
+                context: GraspContext | None) -> np.ndarray:
+    """(N, 3) camera-frame points of the part mask (falls back to the context's target cloud)."""
+    if grounding is not None and observation is not None and grounding.part_mask is not None:
+        mask = np.asarray(grounding.part_mask, bool)
+        if mask.any():
+            pts = observation.points_cam(mask)
+            if len(pts):
+                return pts
+    if context is not None and context.points_cam is not None and len(context.points_cam):
+        return np.asarray(context.points_cam, dtype=float)
+    return np.zeros((0, 3))
+
+
+def _check(grasps: Grasps, name: str) -> Grasps | None:
+    if not isinstance(grasps, Grasps):
+        raise InputError(f"{name} selector: expected Grasps, got {type(grasps).__name__}")
+    if len(grasps) == 0:
+        return _empty(grasps, name, grasps.info.get("reason", "no grasps to select from"))
+    if not np.all(np.isfinite(grasps.poses)) or not np.all(np.isfinite(grasps.score)):
+        raise InputError(f"{name} selector: grasp poses or scores contain NaN")
+    return None
+
+
+class TopScoreSelector:
+    """Highest generator score first."""
+
+    name = "top_score"
+
+    def select(self, grasps: Grasps, grounding: Grounding | None, observation: Observation,
+               context: GraspContext) -> Grasps:
+        early = _check(grasps, self.name)
+        if early is not None:
+            return early
+        return _finish(grasps, np.argsort(-grasps.score, kind="stable"), self.name)
+
+
+class PaperSelector:
+    """AffordGrasp: argmax of score / distance(grasp centre, part-mask centroid).
+
+    min_distance_m: floor on the distance (metres) so that a grasp right at
+    the centroid does not divide by zero.
+    """
+
+    name = "paper"
+
+    def __init__(self, min_distance_m: float = 1e-3) -> None:
+        self.min_distance_m = float(min_distance_m)
+
+    def select(self, grasps: Grasps, grounding: Grounding | None, observation: Observation,
+               context: GraspContext) -> Grasps:
+        early = _check(grasps, self.name)
+        if early is not None:
+            return early
+        pts = part_points(grounding, observation, context)
+        if len(pts) == 0:
+            return _empty(grasps, self.name, "part mask has no depth: no centroid to select by")
+        centroid = pts.mean(axis=0)
+        d = np.maximum(np.linalg.norm(grasps.centers - centroid, axis=1), self.min_distance_m)
+        ratio = grasps.score / d
+        return _finish(grasps, np.argsort(-ratio, kind="stable"), self.name,
+                       part_centroid_cam=centroid.tolist())
+
+
+class GridSelector:
+    """ThinkGrasp-style 3x3 grid over the object box.
+
+    The cell with the most part-mask pixels is the goal; grasps are ranked by
+    the pixel distance of their projected fingertip centre to that cell's centre.
+    """
+
+    name = "grid"
+
+    def __init__(self, cells: int = 3) -> None:
+        if int(cells) < 1:
+            raise InputError("grid selector: cells must be >= 1")
+        self.cells = int(cells)
+
+    def goal_pixel(self, grounding: Grounding) -> np.ndarray:
+        """(u, v) centre of the grid cell holding most part pixels."""
+        box = np.asarray(grounding.object_box_xyxy, dtype=float).reshape(4)
+        part = np.asarray(grounding.part_mask, bool)
+        x0, y0, x1, y1 = box
+        if not (x1 > x0 and y1 > y0):
+            if grounding.object_mask is not None and np.asarray(grounding.object_mask).any():
+                x0, y0, x1, y1 = Grounding.box_from_mask(np.asarray(grounding.object_mask, bool))
+            else:
+                x0, y0, x1, y1 = Grounding.box_from_mask(part)
+        n = self.cells
+        v, u = np.nonzero(part)
+        if len(u) == 0:
+            return np.array([(x0 + x1) / 2, (y0 + y1) / 2])
+        cu = np.clip(((u + 0.5 - x0) / max(x1 - x0, 1e-9) * n).astype(int), 0, n - 1)
+        cv = np.clip(((v + 0.5 - y0) / max(y1 - y0, 1e-9) * n).astype(int), 0, n - 1)
+        counts = np.bincount(cv * n + cu, minlength=n * n)
+        k = int(counts.argmax())
+        r, c = divmod(k, n)
+        return np.array([x0 + (c + 0.5) * (x1 - x0) / n, y0 + (r + 0.5) * (y1 - y0) / n])
+
+    def select(self, grasps: Grasps, grounding: Grounding | None, observation: Observation,
+               context: GraspContext) -> Grasps:
+        early = _check(grasps, self.name)
+        if early is not None:
+            return early
+        if grounding is None:
+            return _empty(grasps, self.name, "grid selector needs a grounding (object box and part mask)")
+        goal = self.goal_pixel(grounding)
+        uv = observation.intrinsics.project(grasps.centers)
+        d = np.linalg.norm(uv - goal, axis=1)
+        return _finish(grasps, np.lexsort((-grasps.score, d)), self.name, goal_pixel=goal.tolist())
+
+
+class PartContactSelector:
+    """Ours: only grasps whose both finger contacts lie on the part's 3D points, ranked by
+    score / distance to the part centroid (floored at ``min_distance_m``, so that
+    grasps within a centimetre of the centre compete on quality), with grasps whose
+    fingertip centre is closer than ``min_clearance_m`` to the object's other parts
+    (object points farther than ``other_part_gap_m`` from the part, when
+    ``context.object_points_cam`` is given) down-weighted by ``crowded_factor``;
+    then the first reachable one (``context.extra["reachable"](T_camera_grasp) ->
+    bool``, at most ``max_reach_checks`` tries) goes first.
+
+    contact_tol_m: a contact counts as on the part within this distance of a part point.
+    """
+
+    name = "ours"
+
+    def __init__(self, contact_tol_m: float = 0.006, min_distance_m: float = 0.01,
+                 min_clearance_m: float = 0.015, crowded_factor: float = 0.3, other_part_gap_m: float = 0.005,
+                 max_reach_checks: int = 12) -> None:
+        self.contact_tol_m = float(contact_tol_m)
+        self.min_distance_m = float(min_distance_m)
+        self.min_clearance_m = float(min_clearance_m)
+        self.crowded_factor = float(crowded_factor)
+        self.other_part_gap_m = float(other_part_gap_m)
+        self.max_reach_checks = int(max_reach_checks)
+
+    def rank(self, grasps: Grasps, part_pts: np.ndarray, T_world_camera: np.ndarray | None,
+             object_pts: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
+        """(order, blended score) over the grasps that pass the on-part filter (all if none pass)."""
+        tree = cKDTree(part_pts)
+        c = grasps.contacts
+        known = np.all(np.isfinite(c), axis=(1, 2))
+        d_c, _ = tree.query(np.nan_to_num(c.reshape(-1, 3)), k=1)
+        d_c = d_c.reshape(-1, 2)
+        d_centre, _ = tree.query(grasps.centers, k=1)
+        on_part = np.where(known, np.all(d_c < self.contact_tol_m, axis=1), d_centre < 2 * self.contact_tol_m)
+        centroid = part_pts.mean(axis=0)
+        d_centroid = np.maximum(np.linalg.norm(grasps.centers - centroid, axis=1), self.min_distance_m)
+        blended = grasps.score / d_centroid
+        if object_pts is not None and len(object_pts) > 3:
+            # keep the fingers off the object's other parts (a finger there is a wrong-part grasp)
+            obj = np.asarray(object_pts, float)
+            d_part, _ = tree.query(obj, k=1)
+            other = obj[d_part > self.other_part_gap_m]
+            if len(other):
+                d_other, _ = cKDTree(other).query(grasps.centers, k=1)
+                blended = np.where(d_other >= self.min_clearance_m, blended, self.crowded_factor * blended)
+        pool = np.flatnonzero(on_part) if on_part.any() else np.arange(len(grasps))
+        order = pool[np.argsort(-blended[pool], kind="stable")]
+        return order, blended
+
+    def select(self, grasps: Grasps, grounding: Grounding | None, observation: Observation,
+               context: GraspContext) -> Grasps:
+        early = _check(grasps, self.name)
+        if early is not None:
+            return early
+        pts = part_points(grounding, observation, context)
+        if len(pts) == 0:
+            return _empty(grasps, self.name, "part mask has no depth")
+        T_wc = context.T_world_camera if context is not None and context.T_world_camera is not None \
+            else getattr(observation, "T_world_camera", None)
+        obj_pts = context.object_points_cam if context is not None else None
+        order, _ = self.rank(grasps, pts, T_wc, obj_pts)
+        reachable: Callable | None = None
+        if context is not None and isinstance(context.extra, dict):
+            reachable = context.extra.get("reachable")
+        checked = 0
+        if callable(reachable) and len(order):
+            ok_first = None
+            bad: list[int] = []
+            for k, gi in enumerate(order[: self.max_reach_checks]):
+                checked += 1
+                try:
+                    ok = bool(reachable(grasps.poses[gi]))
+                except Exception:  # noqa: BLE001 - a failing callback must not lose the episode
+                    ok = True
+                if ok:
+                    ok_first = k
+                    break
+                bad.append(int(gi))
+            if ok_first is not None:
+                rest = [int(i) for i in order if int(i) not in bad]
+                order = np.asarray(rest + bad, dtype=int)
+        return _finish(grasps, order, self.name, reach_checks=checked, candidates=len(order))

@@ -1,0 +1,243 @@
+"""Execute one grasp on the simulated Panda and judge it (PROTOCOL.md).
+
+Sequence: open the hand (to the grasp width plus a margin, or fully), move
+above the pre-grasp (10 cm back along the approach), descend to the
+pre-grasp, approach in a straight line, close the fingers by force, lift
+15 cm straight up, hold 2 s while sampling the finger contacts. No constraint
+ever attaches the object: only friction holds it.
+
+Failure words: ``unreachable`` (IK fails for the pre-grasp or the grasp),
+``collision`` (the hand pushed the target or another object more than
+``moved_tol_m`` before closing, or touched the table, or was blocked on the
+approach), then the verdict of :func:`affordgrasp.sim.success.judge`
+(``wrong_object``, ``wrong_part``, ``slipped``).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from dataclasses import dataclass
+
+import numpy as np
+import pybullet as p
+
+from ..errors import InputError
+from ..types import GRIPPER_MAX_WIDTH_M, Outcome
+from .robot import READY_JOINTS
+from .success import LIFT_MIN_M, OTHERS_MAX_M, body_positions, judge, sample_hold
+
+
+@dataclass
+class ExecConfig:
+    """Execution settings (metres, seconds, newtons).
+
+    pregrasp_m: pre-grasp distance back along the approach. transit_height_m:
+    height above the table of the waypoint above the pre-grasp. lift_m: lift
+    height. hold_s: hold duration. hold_samples: contact checks during the
+    hold. force_n: finger closing force each (Panda: 70 N continuous).
+    open_margin_m: opening beyond the grasp width on each side (full opening
+    when the width is unknown). approach_speed_m_s / lift_speed_m_s: Cartesian
+    speeds. moved_tol_m: an object pushed farther than this before closing is
+    a collision. reach_tol_m: the grasp pose must be reached within this.
+    settle_steps: steps after closing before lifting. via_ready: pass through the
+    robot's ready pose (elbow up above the workspace) before the transit.
+    """
+
+    pregrasp_m: float = 0.10
+    transit_height_m: float = 0.25
+    lift_m: float = 0.15
+    hold_s: float = 2.0
+    hold_samples: int = 5
+    force_n: float = 40.0
+    open_margin_m: float = 0.012
+    approach_speed_m_s: float = 0.15
+    lift_speed_m_s: float = 0.15
+    moved_tol_m: float = 0.02
+    reach_tol_m: float = 0.015
+    settle_steps: int = 60
+    via_ready: bool = True
+    lift_min_m: float = LIFT_MIN_M
+    others_max_m: float = OTHERS_MAX_M
+
+    def __post_init__(self) -> None:
+        if self.force_n <= 0 or self.hold_s < 0 or self.lift_m <= 0 or int(self.hold_samples) < 1:
+            raise InputError("ExecConfig: force_n and lift_m must be > 0, hold_s >= 0, hold_samples >= 1")
+
+
+def _translate(T: np.ndarray, d_world: np.ndarray) -> np.ndarray:
+    out = np.array(T, dtype=float)
+    out[:3, 3] += d_world
+    return out
+
+
+def _touching(client: int, a: int, b: int, min_force_n: float = 1.0) -> bool:
+    """Bodies a and b press on each other (a contact with a normal force above ``min_force_n``)."""
+    return any(c[9] > min_force_n for c in p.getContactPoints(bodyA=a, bodyB=b, physicsClientId=client))
+
+
+def make_reachable(scene, T_world_camera: np.ndarray, pregrasp_m: float = 0.10,
+                   table_margin_m: float = 0.003) -> Callable[[np.ndarray], bool]:
+    """A ``reachable(T_camera_grasp) -> bool`` callback for :class:`GraspContext.extra`.
+
+    True when IK solves both the grasp and its pre-grasp (``pregrasp_m`` back
+    along the approach) and, at both solutions, no arm or hand link comes
+    within ``table_margin_m`` of the table (the hand itself is checked by the
+    generator's box model). The simulation state is restored.
+    """
+    world = scene.world
+    robot = world.robot
+    client = world.client
+    table_id = getattr(world, "table_id", None)
+    T_wc = np.asarray(T_world_camera, dtype=float)
+    arm = tuple(robot.arm_joints)
+
+    def clear_of_table(q: np.ndarray) -> bool:
+        if table_id is None:
+            return True
+        saved = [s[0] for s in p.getJointStates(robot.body_id, arm, physicsClientId=client)]
+        try:
+            for j, v in zip(arm, q):
+                p.resetJointState(robot.body_id, j, float(v), physicsClientId=client)
+            pts = p.getClosestPoints(robot.body_id, table_id, table_margin_m, physicsClientId=client)
+            # arm links 2-7 only: links 0-1 stand on the table; the hand and fingers are the
+            # generator's business (they may come close to the table for flat objects)
+            return not any(2 <= c[3] < robot.hand_link for c in pts)
+        finally:
+            for j, v in zip(arm, saved):
+                p.resetJointState(robot.body_id, j, float(v), physicsClientId=client)
+
+    def reachable(T_camera_grasp: np.ndarray) -> bool:
+        T_w = T_wc @ np.asarray(T_camera_grasp, dtype=float)
+        q = robot.solve_ik(T_w)
+        if q is None or not clear_of_table(q):
+            return False
+        T_pre = np.array(T_w)
+        T_pre[:3, 3] -= pregrasp_m * T_w[:3, 2] / np.linalg.norm(T_w[:3, 2])
+        q_pre = robot.solve_ik(T_pre, seed=q)
+        return q_pre is not None and clear_of_table(q_pre)
+
+    return reachable
+
+
+def execute_grasp(scene, T_world_grasp: np.ndarray, width_m: float | None = None,
+                  config: ExecConfig | None = None, on_frame: Callable[[], None] | None = None) -> Outcome:
+    """Run the grasp ``T_world_grasp`` (4x4, our gripper convention) in ``scene``.
+
+    width_m: expected object width between the fingers (metres), or None to
+    open fully. on_frame: optional callback called at phase ends and during
+    the hold (e.g. to record frames). Returns an :class:`Outcome`;
+    ``details`` holds the phase reached, displacements and ``held_object``
+    (the category the fingers hold at the end, or None).
+    """
+    cfg = config or ExecConfig()
+    T = np.asarray(T_world_grasp, dtype=float)
+    if T.shape != (4, 4) or not np.all(np.isfinite(T)):
+        raise InputError("execute_grasp: T_world_grasp must be a finite 4x4 matrix")
+    world = scene.world
+    robot = world.robot
+    client = world.client
+    target = scene.target
+    tid = target.body_id
+    others = [o.body_id for o in scene.objects if o.body_id != tid]
+    all_ids = [tid, *others]
+    table_id = getattr(world, "table_id", None)
+    part_links = target.parts.get(target.task_part, [])
+    fingers = tuple(int(f) for f in robot.finger_links)
+    details: dict = {"phase": "start"}
+
+    def frame():
+        if on_frame is not None:
+            on_frame()
+
+    def moved() -> dict[int, float]:
+        now = body_positions(client, all_ids)
+        return {b: float(np.linalg.norm(now[b] - pos0[b])) for b in all_ids}
+
+    def fail(reason: str, **info) -> Outcome:
+        details.update(info)
+        details["held_object"] = None
+        return Outcome(False, failure=reason, details=details)
+
+    pos0 = body_positions(client, all_ids)
+    z0 = {b: float(v[2]) for b, v in pos0.items()}
+
+    approach = T[:3, 2] / np.linalg.norm(T[:3, 2])
+    T_pre = _translate(T, -cfg.pregrasp_m * approach)
+    T_above = np.array(T_pre)
+    T_above[2, 3] = max(T_pre[2, 3], world.table_z + cfg.transit_height_m)
+    q_grasp = robot.solve_ik(T)
+    q_pre = robot.solve_ik(T_pre, seed=q_grasp) if q_grasp is not None else None
+    if q_grasp is None or q_pre is None:
+        return fail("unreachable", phase="ik", ik_grasp=q_grasp is not None, ik_pregrasp=q_pre is not None)
+    q_above = robot.solve_ik(T_above, seed=q_pre)
+
+    opening = GRIPPER_MAX_WIDTH_M if width_m is None or not np.isfinite(width_m) else \
+        float(np.clip(width_m + 2 * cfg.open_margin_m, 0.0, GRIPPER_MAX_WIDTH_M))
+    robot.open_gripper(opening)
+    # transit: joint-space to above the pre-grasp (or straight to it), then straight down to it
+    details["phase"] = "transit"
+    # via the ready pose (elbow up, hand down above the workspace) so that the arm does not sweep
+    # low through the scene on its way from the parked pose
+    if cfg.via_ready:
+        robot.move_joints(READY_JOINTS, max_steps=600)
+    if q_above is not None:
+        robot.move_joints(q_above, max_steps=600)
+        robot.move_to(T_pre, max_steps=240, linear=True, speed_m_s=0.3)
+    else:
+        robot.move_joints(q_pre, max_steps=600)
+    frame()
+    disp = moved()
+    if max(disp.values()) > cfg.moved_tol_m:
+        return fail("collision", phase="transit", moved_m={int(b): round(v, 4) for b, v in disp.items() if v > 0.005})
+    # approach
+    details["phase"] = "approach"
+    ok = robot.move_to(T, max_steps=int(cfg.pregrasp_m / cfg.approach_speed_m_s * 240) + 120, linear=True,
+                       speed_m_s=cfg.approach_speed_m_s, pos_tol_m=cfg.reach_tol_m)
+    frame()
+    disp = moved()
+    err = float(np.linalg.norm(robot.T_world_grasp()[:3, 3] - T[:3, 3]))
+    details["approach_error_m"] = round(err, 4)
+    if max(disp.values()) > cfg.moved_tol_m:
+        return fail("collision", phase="approach", moved_m={int(b): round(v, 4) for b, v in disp.items() if v > 0.005})
+    if table_id is not None and _touching(client, robot.body_id, table_id):
+        return fail("collision", phase="approach", touched="table")
+    if not ok and err > cfg.reach_tol_m:
+        return fail("collision", phase="approach", blocked=True)
+    # close by force, let the contacts settle
+    details["phase"] = "close"
+    details["closed_width_m"] = round(robot.close_gripper(cfg.force_n, max_steps=240), 4)
+    for _ in range(int(cfg.settle_steps)):
+        p.stepSimulation(physicsClientId=client)
+    frame()
+    # lift straight up, keeping the orientation
+    details["phase"] = "lift"
+    T_lift = _translate(robot.T_world_grasp(), np.array([0.0, 0.0, cfg.lift_m]))
+    robot.move_to(T_lift, max_steps=int(cfg.lift_m / cfg.lift_speed_m_s * 240) + 120, linear=True,
+                  speed_m_s=cfg.lift_speed_m_s)
+    frame()
+    # hold, sampling the contacts at evenly spaced instants (the last at the end)
+    details["phase"] = "hold"
+    n_hold = round(cfg.hold_s / robot.time_step_s)
+    n_s = int(cfg.hold_samples)
+    marks = {round(n_hold * (k + 1) / n_s) for k in range(n_s)}
+    samples = []
+    for step in range(1, n_hold + 1):
+        p.stepSimulation(physicsClientId=client)
+        if step in marks:
+            samples.append(sample_hold(client, robot.body_id, fingers, tid, others, step * robot.time_step_s))
+            frame()
+    if not samples:
+        samples.append(sample_hold(client, robot.body_id, fingers, tid, others, 0.0))
+    outcome = judge(tid, part_links, others, z0, samples, fingers, cfg.lift_min_m, cfg.others_max_m, details)
+    last = samples[-1]
+    held = None
+    if all(last.finger_links_on_target.get(f) for f in fingers):
+        held = target.category
+    else:
+        for o in scene.objects:
+            if o.body_id != tid and all(o.body_id in last.finger_touches_other.get(f, ()) for f in fingers):
+                held = o.category
+                break
+    outcome.details["held_object"] = held
+    outcome.details["phase"] = "done"
+    return outcome

@@ -1,0 +1,174 @@
+"""Antipodal generator on synthetic shapes rendered to depth (no simulator)."""
+
+import numpy as np
+import pytest
+import trimesh
+
+from affordgrasp import registry
+from affordgrasp.errors import ConfigError, InputError
+from affordgrasp.grasping.antipodal import AntipodalGenerator, estimate_table_height
+from affordgrasp.grasping.base import GraspContext
+from affordgrasp.grasping.bench_grasp import (
+    default_intrinsics,
+    look_at_camera,
+    mug_meshes,
+    render_meshes,
+)
+from affordgrasp.grasping.collision import PANDA_HAND
+from affordgrasp.grasping.normals import estimate_normals, voxel_downsample
+from affordgrasp.types import GRIPPER_MAX_WIDTH_M, invert_transform, transform_points
+
+T_WC = look_at_camera([0.0, -0.45, 0.55], [0.0, 0.0, 0.0])
+
+
+def _box_scene(extents=(0.03, 0.10, 0.06), yaw=0.0):
+    m = trimesh.creation.box(extents=extents)
+    m.apply_transform(trimesh.transformations.rotation_matrix(yaw, [0, 0, 1]))
+    m.apply_translation([0, 0, extents[2] / 2])
+    return render_meshes([(1, "body", m)], T_WC, default_intrinsics(), seed=0)
+
+
+def _ctx(sc, mask):
+    obs = sc.observation
+    return GraspContext(obs.points_cam(mask), obs.points_cam(), obs.T_world_camera)
+
+
+@pytest.fixture(scope="module")
+def box_grasps():
+    sc = _box_scene(yaw=0.4)
+    g = AntipodalGenerator().propose(_ctx(sc, sc.instance_mask == 1))
+    return sc, g
+
+
+def test_registry_builds_generator():
+    gen = registry.create("grasp", "antipodal", friction_mu=0.5)
+    assert isinstance(gen, AntipodalGenerator) and gen.config.friction_mu == 0.5
+    with pytest.raises(ConfigError):
+        registry.create("grasp", "antipodal", no_such_option=1)
+    with pytest.raises(ConfigError):
+        AntipodalGenerator(min_width_m=0.09)
+
+
+def test_box_grasps_close_across_short_side(box_grasps):
+    sc, g = box_grasps
+    assert len(g) >= 5, g.info
+    gw = g.transformed(sc.observation.T_world_camera, "world")
+    short_axis = np.array([np.cos(0.4), np.sin(0.4), 0.0])  # box x (3 cm) after the yaw
+    best = gw.index(np.arange(min(5, len(g))))
+    # the best grasps close along the short side, top-down, with a width near 3 cm
+    align = np.abs(best.closing @ short_axis)
+    assert np.mean(align > 0.9) >= 0.6, align
+    top = best.index(np.flatnonzero(align > 0.9))
+    cos = np.abs(top.closing @ short_axis)
+    assert np.all(top.width_m <= 0.03 / cos + 0.006) and np.all(top.width_m >= 0.02)
+    assert np.all(top.approach[:, 2] < -0.5)
+    # widths within the gripper and scores in [0, 1], sorted
+    assert np.all(g.width_m <= GRIPPER_MAX_WIDTH_M) and np.all((g.score >= 0) & (g.score <= 1))
+    assert np.all(np.diff(g.score) <= 1e-12)
+
+
+def test_no_finger_below_table_and_palm_clear(box_grasps):
+    sc, g = box_grasps
+    gw = g.transformed(sc.observation.T_world_camera, "world")
+    boxes = PANDA_HAND.boxes(GRIPPER_MAX_WIDTH_M)
+    for k in range(len(gw)):
+        T = gw.poses[k].copy()
+        T[:3, 3] = gw.centers[k]  # fingertip frame
+        for name in ("finger_pos", "finger_neg"):
+            lo, hi = boxes[name]
+            h = min(GRIPPER_MAX_WIDTH_M, g.width_m[k] + 0.02) / 2
+            lo, hi = lo.copy(), hi.copy()
+            sgn = 1 if name == "finger_pos" else -1
+            lo[0], hi[0] = sorted([sgn * h, sgn * (h + PANDA_HAND.finger_thickness_m)])
+            corners = np.array([[x, y, z] for x in (lo[0], hi[0]) for y in (lo[1], hi[1]) for z in (lo[2], hi[2])])
+            zw = transform_points(T, corners)[:, 2]
+            assert zw.min() > sc.table_z, (k, name, zw.min())
+    # contacts lie on the box (within a few mm of its surface)
+    c = gw.contacts.reshape(-1, 3)
+    assert np.all(np.abs(c[:, 2] - 0.03) <= 0.031 + 0.004)
+
+
+def test_antipodal_pairs_on_a_visible_gap():
+    # two thin walls facing each other (a U shape seen from above): both inner faces visible
+    a = trimesh.creation.box(extents=[0.006, 0.08, 0.05])
+    a.apply_translation([-0.02, 0, 0.025])
+    b = trimesh.creation.box(extents=[0.006, 0.08, 0.05])
+    b.apply_translation([0.02, 0, 0.025])
+    T = look_at_camera([0.0, -0.05, 0.6], [0.0, 0.0, 0.0])
+    sc = render_meshes([(1, "wall", a), (1, "wall", b)], T, default_intrinsics(), seed=1)
+    g = AntipodalGenerator().propose(_ctx(sc, sc.instance_mask == 1))
+    assert len(g) > 0
+    assert g.info["candidates"] > 0
+
+
+def test_mug_handle_grasps_are_on_handle():
+    body, handle = mug_meshes()
+    sc = render_meshes([(1, "body", body), (1, "handle", handle)], T_WC, default_intrinsics(), seed=2)
+    ctx = _ctx(sc, sc.part_masks[(1, "handle")])
+    g = AntipodalGenerator().propose(ctx)
+    assert len(g) > 0, g.info
+    gw = g.transformed(sc.observation.T_world_camera, "world")
+    # the handle lies beyond the body radius along +x
+    assert np.all(gw.centers[:, 0] > 0.03)
+
+
+def test_bad_inputs():
+    gen = AntipodalGenerator()
+    pts = np.random.default_rng(0).normal(size=(100, 3)) * 0.01 + [0, 0, 0.5]
+    bad = pts.copy()
+    bad[3, 1] = np.nan
+    with pytest.raises(InputError, match="NaN"):
+        gen.propose(GraspContext(bad, pts))
+    with pytest.raises(InputError):
+        gen.propose(GraspContext(pts, bad))
+    with pytest.raises(InputError, match="shape"):
+        gen.propose(GraspContext(pts[:, :2], pts))
+    empty = gen.propose(GraspContext(np.zeros((0, 3)), pts))
+    assert len(empty) == 0 and "empty cloud" in empty.info["reason"]
+    few = gen.propose(GraspContext(pts[:5], pts))
+    assert len(few) == 0 and "too few" in few.info["reason"]
+    # a mask with no depth gives an empty cloud and an empty result, never a crash
+    sc = _box_scene()
+    mask = np.zeros_like(sc.instance_mask, bool)
+    mask[0:5, 0:5] = True
+    ctx = GraspContext(sc.observation.points_cam(mask & (sc.observation.depth_m < 0)), sc.observation.points_cam())
+    out = gen.propose(ctx)
+    assert len(out) == 0 and out.info["reason"]
+
+
+def test_normals_face_camera_and_voxel():
+    # a plane z = 0.5 in front of the camera: normals (0, 0, -1)
+    g = np.stack(np.meshgrid(np.linspace(-0.05, 0.05, 30), np.linspace(-0.05, 0.05, 30)), -1).reshape(-1, 2)
+    pts = np.c_[g, np.full(len(g), 0.5)]
+    n, curv = estimate_normals(pts, k=10)
+    assert np.allclose(n, [0, 0, -1], atol=1e-6) and np.all(curv < 1e-6)
+    v = voxel_downsample(pts, 0.01)
+    assert 80 <= len(v) <= 150
+
+
+def test_table_height_estimate():
+    sc = _box_scene()
+    obs = sc.observation
+    z = estimate_table_height(obs.points_cam(), obs.T_world_camera)
+    assert abs(z - sc.table_z) < 0.003
+
+
+def test_deterministic():
+    sc = _box_scene()
+    ctx = _ctx(sc, sc.instance_mask == 1)
+    a, b = AntipodalGenerator().propose(ctx), AntipodalGenerator().propose(ctx)
+    assert np.allclose(a.poses, b.poses) and np.allclose(a.score, b.score)
+
+
+def test_reachability_callback_filters():
+    sc = _box_scene()
+    ctx = _ctx(sc, sc.instance_mask == 1)
+    T_cw = invert_transform(sc.observation.T_world_camera)
+    ctx.extra["reachable"] = lambda T: (sc.observation.T_world_camera @ T)[0, 3] > 0.0  # only x > 0 in the world
+    g = AntipodalGenerator().propose(ctx)
+    assert g.info["ik_checked"] > 0
+    assert len(g) == 0 or np.all((sc.observation.T_world_camera @ g.poses)[:, 0, 3] > 0.0)
+    ctx.extra["reachable"] = lambda T: False
+    none = AntipodalGenerator().propose(ctx)
+    assert len(none) == 0 and "reachable" in none.info["reason"]
+    assert T_cw.shape == (4, 4)

@@ -1,0 +1,122 @@
+"""Selectors on hand-built grasps."""
+
+import numpy as np
+import pytest
+
+from affordgrasp import registry
+from affordgrasp.errors import InputError
+from affordgrasp.grasping.base import GraspContext
+from affordgrasp.grasping.selection import (
+    GridSelector,
+    PaperSelector,
+    PartContactSelector,
+    TopScoreSelector,
+)
+from affordgrasp.types import (
+    CameraIntrinsics,
+    Grasps,
+    Grounding,
+    Observation,
+    grasp_pose_from_center,
+)
+
+INTR = CameraIntrinsics(64, 48, 50.0, 50.0, 32.0, 24.0)
+
+
+def _obs_and_masks():
+    depth = np.full((48, 64), 0.5, np.float32)
+    obj = np.zeros((48, 64), bool)
+    obj[12:36, 16:48] = True           # object box 16..48 x 12..36
+    part = np.zeros_like(obj)
+    part[12:20, 38:48] = True          # part in the top-right cell
+    return Observation(np.zeros((48, 64, 3), np.uint8), depth, INTR), obj, part
+
+
+def _pixel_point(u, v, z=0.5):
+    return np.array([(u - INTR.cx) * z / INTR.fx, (v - INTR.cy) * z / INTR.fy, z])
+
+
+def _grasps(centres, scores, contacts=None):
+    poses = [grasp_pose_from_center(c, [0, 0, 1.0], [1.0, 0, 0]) for c in centres]
+    n = len(centres)
+    if contacts is None:
+        contacts = np.stack([np.array(centres) - [0.01, 0, 0], np.array(centres) + [0.01, 0, 0]], axis=1)
+    return Grasps(np.array(poses), np.full(n, 0.02), np.array(scores, float), contacts)
+
+
+def test_registry_names():
+    for name, cls in (("paper", PaperSelector), ("top_score", TopScoreSelector), ("grid", GridSelector),
+                      ("ours", PartContactSelector)):
+        assert isinstance(registry.create("selector", name), cls)
+
+
+def test_top_score():
+    g = _grasps([_pixel_point(20, 20), _pixel_point(40, 15), _pixel_point(30, 30)], [0.2, 0.9, 0.5])
+    obs, _, _ = _obs_and_masks()
+    out = TopScoreSelector().select(g, None, obs, GraspContext(np.zeros((0, 3)), np.zeros((0, 3))))
+    assert np.allclose(out.score, [0.9, 0.5, 0.2])
+    assert out.info["selector"] == "top_score"
+
+
+def test_paper_prefers_score_over_distance_ratio():
+    obs, obj, part = _obs_and_masks()
+    gr = Grounding(Grounding.box_from_mask(obj), obj, part)
+    centroid = obs.points_cam(part).mean(axis=0)
+    near = centroid + [0.002, 0, 0]       # 2 mm away, score 0.3 -> ratio 150
+    far = centroid + [0.05, 0, 0]         # 5 cm away, score 0.9 -> ratio 18
+    mid = centroid + [0.01, 0, 0]         # 1 cm away, score 0.6 -> ratio 60
+    g = _grasps([far, mid, near], [0.9, 0.6, 0.3])
+    out = PaperSelector().select(g, gr, obs, GraspContext(np.zeros((0, 3)), np.zeros((0, 3))))
+    assert np.allclose(out.centers[0], near) and np.allclose(out.centers[1], mid)
+
+
+def test_grid_picks_cell_with_part():
+    obs, obj, part = _obs_and_masks()
+    gr = Grounding(Grounding.box_from_mask(obj), obj, part)
+    sel = GridSelector()
+    goal = sel.goal_pixel(gr)
+    # box 16..48 x 12..36, 3x3: the top-right cell centre
+    assert np.allclose(goal, [16 + 2.5 * 32 / 3, 12 + 0.5 * 24 / 3])
+    g = _grasps([_pixel_point(20, 30), _pixel_point(43, 16), _pixel_point(30, 20)], [0.9, 0.1, 0.5])
+    out = sel.select(g, gr, obs, GraspContext(np.zeros((0, 3)), np.zeros((0, 3))))
+    assert np.allclose(out.score[0], 0.1)
+
+
+def test_ours_keeps_contacts_on_part_and_checks_reach():
+    obs, obj, part = _obs_and_masks()
+    gr = Grounding(Grounding.box_from_mask(obj), obj, part)
+    part_pts = obs.points_cam(part)
+    c0 = part_pts.mean(axis=0)
+    off = _pixel_point(20, 30)            # a grasp off the part, with a higher score
+    on_a = part_pts[np.argmin(np.linalg.norm(part_pts - c0, axis=1))]   # the part point nearest its centre
+    on_b = part_pts[0] + [0.0, 0.0, 0.0]
+    contacts = np.stack([np.stack([off, off]), np.stack([on_a, on_a]), np.stack([on_b, on_b])])
+    g = _grasps([off, on_a, on_b], [0.99, 0.5, 0.5], contacts)
+    ctx = GraspContext(part_pts, obs.points_cam())
+    out = PartContactSelector().select(g, gr, obs, ctx)
+    assert len(out) == 2 and np.allclose(out.centers[0], on_a)    # central on-part grasp first
+    # the central grasp is unreachable: the other on-part grasp goes first
+    ctx.extra["reachable"] = lambda T: not np.allclose(T[:3, 3] + 0.1034 * T[:3, 2], on_a)
+    out2 = PartContactSelector().select(g, gr, obs, ctx)
+    assert np.allclose(out2.centers[0], on_b) and out2.info["reach_checks"] == 2
+    # a callback that raises is not fatal
+    ctx.extra["reachable"] = lambda T: 1 / 0
+    assert len(PartContactSelector().select(g, gr, obs, ctx)) == 2
+
+
+def test_empty_and_bad_inputs():
+    obs, obj, part = _obs_and_masks()
+    gr = Grounding(Grounding.box_from_mask(obj), obj, part)
+    ctx = GraspContext(np.zeros((0, 3)), np.zeros((0, 3)))
+    for sel in (PaperSelector(), TopScoreSelector(), GridSelector(), PartContactSelector()):
+        out = sel.select(Grasps.empty(reason="no collision-free grasp"), gr, obs, ctx)
+        assert len(out) == 0 and out.info["reason"]
+    g = _grasps([_pixel_point(20, 20)], [0.5])
+    g.poses[0, 0, 3] = np.nan
+    with pytest.raises(InputError):
+        PaperSelector().select(g, gr, obs, ctx)
+    # a part mask with no depth and no target cloud: empty with a reason
+    no_depth = Grounding(Grounding.box_from_mask(obj), obj, np.zeros_like(part))
+    g = _grasps([_pixel_point(20, 20)], [0.5])
+    out = PaperSelector().select(g, no_depth, obs, ctx)
+    assert len(out) == 0 and "no depth" in out.info["reason"]
