@@ -13,17 +13,22 @@ from .errors import InputError
 from .types import CameraIntrinsics, Observation, depth_to_points_cam, load_camera_json
 
 
-def read_rgb(path: str | Path) -> np.ndarray:
-    """(H, W, 3) uint8 from an image file (PNG/JPEG; alpha dropped, grey expanded)."""
+def open_image(path: str | Path, what: str = "image") -> Image.Image:
+    """Open and decode an image file, with one-line InputErrors naming ``what``."""
     path = Path(path)
     try:
         im = Image.open(path)
         im.load()
     except FileNotFoundError:
-        raise InputError(f"image not found: {path}") from None
+        raise InputError(f"{what} not found: {path}") from None
     except (UnidentifiedImageError, OSError) as e:
-        raise InputError(f"cannot read image {path}: {e}") from None
-    return np.asarray(im.convert("RGB"), dtype=np.uint8)
+        raise InputError(f"cannot read {what} {path}: {e}") from None
+    return im
+
+
+def read_rgb(path: str | Path) -> np.ndarray:
+    """(H, W, 3) uint8 from an image file (PNG/JPEG; alpha dropped, grey expanded)."""
+    return np.asarray(open_image(path, "image").convert("RGB"), dtype=np.uint8)
 
 
 def read_depth(path: str | Path, depth_scale: float = 1000.0) -> np.ndarray:
@@ -60,14 +65,7 @@ def read_depth(path: str | Path, depth_scale: float = 1000.0) -> np.ndarray:
 def read_mask(path: str | Path, shape: tuple[int, int] | None = None, what: str = "mask") -> np.ndarray:
     """(H, W) bool: any nonzero pixel is inside."""
     path = Path(path)
-    try:
-        im = Image.open(path)
-        im.load()
-    except FileNotFoundError:
-        raise InputError(f"{what} not found: {path}") from None
-    except (UnidentifiedImageError, OSError) as e:
-        raise InputError(f"cannot read {what} {path}: {e}") from None
-    a = np.asarray(im)
+    a = np.asarray(open_image(path, what))
     if a.ndim == 3:
         a = a[..., :3].max(axis=2)
     m = a != 0
