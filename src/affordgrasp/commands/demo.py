@@ -98,8 +98,11 @@ def run(args) -> int:
             def on_frame():
                 frames.append(cam_small.render(scene.world.client).rgb)
 
+            robot.step_hook, robot.step_hook_every = on_frame, 30
+
         t0 = time.perf_counter()
         outcome = execute_grasp(scene, Tw, float(g.width_m[0]), on_frame=on_frame)
+        robot.step_hook = None
         timings["execute"] = round((time.perf_counter() - t0) * 1e3, 1)
         if frames:
             write_gif(out / "execution.gif", frames, fps=12)

@@ -80,12 +80,21 @@ class PandaRobot:
         self._arm_target = HOME_JOINTS.copy()
         self._finger_target = GRIPPER_MAX_WIDTH_M / 2
         self._finger_force = self.finger_force_n
+        #: optional callable run every ``step_hook_every`` simulation steps of a motion (e.g. to record
+        #: the frames of an animation); it must not change the simulation
+        self.step_hook = None
+        self.step_hook_every = 40
+        self._hook_steps = 0
         self.home()
 
     # ------------------------------------------------------------------ state
     def _step(self, n: int = 1) -> None:
         for _ in range(int(n)):
             p.stepSimulation(physicsClientId=self.client)
+            if self.step_hook is not None:
+                self._hook_steps += 1
+                if self._hook_steps % self.step_hook_every == 0:
+                    self.step_hook()
 
     def joint_positions(self) -> np.ndarray:
         """(7,) current arm joint angles (radians)."""

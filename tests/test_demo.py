@@ -1,0 +1,33 @@
+"""`affordgrasp demo` end to end on its embedded defaults (offline), with the animation."""
+
+import json
+
+import pytest
+from PIL import Image
+
+from affordgrasp.cli import main
+
+pytestmark = pytest.mark.slow
+
+
+def test_demo_runs_offline_and_writes_pictures(tmp_path, capsys):
+    out = tmp_path / "demo"
+    rc = main(["demo", "--out", str(out)])
+    text = capsys.readouterr().out
+    assert rc == 0, text
+    assert "object: cup" in text and "part: handle" in text and "outcome: SUCCESS" in text
+    for name in ("overlay.png", "grasp.html", "execution.gif", "grasp.json", "outcome.json"):
+        assert (out / name).stat().st_size > 0, name
+    gif = Image.open(out / "execution.gif")
+    assert gif.n_frames >= 10
+    doc = json.loads((out / "outcome.json").read_text())
+    assert doc["backends"]["grounder"] == "oracle"
+    o = doc["outcome"]
+    assert o["success"] and o["lifted"] and o["both_fingers_contact"] and o["on_part"]
+    grasp = json.loads((out / "grasp.json").read_text())
+    assert grasp["affordance"]["object"] == "cup" and len(grasp["grasp"]["T_world_grasp"]) == 4
+
+
+def test_demo_bad_instruction(capsys):
+    assert main(["demo", "--instruction", "   "]) == 2
+    assert capsys.readouterr().err.startswith("error:")
