@@ -58,7 +58,7 @@ def _pipeline(method: str, backends: dict[str, str], options: dict[str, Any]) ->
 def run_episode(spec) -> dict[str, Any]:
     """Run one episode described by an EpisodeSpec-like object (attributes method, setting, object,
     seed, backends, options). Returns the JSON-serialisable episode record."""
-    from ..sim.execution import execute_grasp
+    from ..sim.execution import execute_grasp, make_reachable
     from ..sim.scenes import make_scene
     from ..sim.world import WorldConfig
 
@@ -96,11 +96,8 @@ def run_episode(spec) -> dict[str, Any]:
         if cfg.use_reasoner and cfg.grounder == "oracle":
             grounding_context = {"instance_mask": render.instance_mask, "part_masks": render.part_masks,
                                  "labels": render.labels, "target_instance": target.instance_id}
-        robot = scene.world.robot
-        T_wc = obs.T_world_camera
-
-        def reachable(T_camera_grasp: np.ndarray) -> bool:
-            return robot.solve_ik(T_wc @ T_camera_grasp) is not None
+        # IK for the grasp and the pre-grasp, arm clear of the table: what a motion planner would check
+        reachable = make_reachable(scene, obs.T_world_camera)
 
         try:
             result = pipe.plan(obs, instr["instruction"], visible, grounding_context=grounding_context,

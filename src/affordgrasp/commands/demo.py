@@ -37,7 +37,7 @@ def add_arguments(p) -> None:
 
 def run(args) -> int:
     from ..io import write_plan_outputs
-    from ..sim.execution import execute_grasp
+    from ..sim.execution import execute_grasp, make_reachable
     from ..sim.objects import CATEGORIES, canonical_category
     from ..sim.scenes import make_scene
     from ..viz import write_gif
@@ -68,7 +68,7 @@ def run(args) -> int:
         robot = scene.world.robot
         T_wc = obs.T_world_camera
         result = pipe.plan(obs, args.instruction, visible, grounding_context=ctx,
-                           extra={"reachable": lambda T: robot.solve_ik(T_wc @ T) is not None})
+                           extra={"reachable": make_reachable(scene, T_wc)})
         a = result.affordance
         print(f"instruction: {args.instruction!r}")
         if a is not None:
