@@ -60,8 +60,9 @@ def run(args) -> int:
         specs = protocol_specs(split_list(args.methods), objects, split_list(args.settings), args.runs,
                                args.seed_offset, backends)
     t0 = time.perf_counter()
-    meta = {"command": "affordgrasp " + " ".join(sys.argv[1:]) if sys.argv and "affordgrasp" in sys.argv[0]
-            else "affordgrasp bench", "workers": args.workers, "executor": args.executor}
+    argv = sys.argv[1:]
+    command = "affordgrasp " + " ".join(argv) if argv[:1] == ["bench"] else "affordgrasp bench (called from Python)"
+    meta = {"command": command, "workers": args.workers, "executor": args.executor}
     summary = run_benchmark(specs, args.out, workers=args.workers, executor=args.executor, resume=args.resume,
                             ray_address=args.ray_address, progress=not args.no_progress, meta=meta)
     wall = time.perf_counter() - t0
