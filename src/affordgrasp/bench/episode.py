@@ -48,9 +48,6 @@ def _pipeline(method: str, backends: dict[str, str], options: dict[str, Any]) ->
             w = WorldConfig(**options.get("world", {}))
             (x0, x1), (y0, y1) = w.workspace_xy
             cfg.workspace_world = [[x0 - 0.05, x1 + 0.05], [y0 - 0.05, y1 + 0.05], [w.table_z - 0.02, w.table_z + 0.4]]
-        # the per-method selector of the preset wins unless the user named one explicitly
-        if "selector" not in backends or not backends.get("selector"):
-            cfg.selector = PipelineConfig.for_method(method).selector
         _PIPELINES[key] = Pipeline(cfg)
     return _PIPELINES[key]
 
