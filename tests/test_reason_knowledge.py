@@ -46,6 +46,18 @@ def test_unknown_label_can_be_chosen(reasoner):
     assert "not in the knowledge base" in aff.reasoning
 
 
+@pytest.mark.parametrize("instruction, obj", [
+    ("can I have some water with my meal", "cup"),           # modal "can" names no can
+    ("give me something so I can drink a little lemonade", "cup"),
+    ("hand me the can", "can"),                               # noun "can" still counts
+    ("I want to open a can of soup", "can"),
+])
+def test_modal_can_is_not_a_mention(reasoner, instruction, obj):
+    aff = reasoner.reason(instruction, candidates=["ball", "block", "can", "cup", "scissors"])
+    assert aff.object == obj, aff.reasoning
+    assert ("bonus" in aff.reasoning) == (obj == "can")
+
+
 def test_without_candidates_all_categories(reasoner):
     aff = reasoner.reason("I want to flip a pancake")
     assert (aff.object, aff.part) == ("spatula", "handle")

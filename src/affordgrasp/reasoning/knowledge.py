@@ -29,6 +29,12 @@ from .kb import Category, KnowledgeBase, load_knowledge_base, normalise_label, w
 
 _GRASP_CUES = frozenset({"by", "holding", "hold", "grab", "grasp", "grip", "gripping", "at", "from", "using", "via"})
 _CUE_WINDOW = 4  # words between a grasp cue and the part name ("by its metal shaft")
+# object names that are also common function words: "can I have some water" names no can. Such a
+# name counts as mentioned only in noun position: after one of these words, or before "of"
+_FUNCTION_WORD_NAMES = frozenset({"can"})
+_NOUN_MARKERS = frozenset({"a", "an", "the", "this", "that", "these", "those", "my", "your", "our", "his", "her",
+                           "their", "its", "some", "any", "one", "empty", "full", "open", "soda", "tin", "beer",
+                           "paint", "metal", "aluminium", "aluminum", "food", "drink", "cola", "coke", "trash"})
 
 _MODELS: dict[tuple[str, str], object] = {}
 _MODELS_LOCK = threading.Lock()
@@ -215,7 +221,7 @@ class KnowledgeReasoner:
             sims = self._text_embeddings(phrases) @ q
             names = {t}
         j = int(np.argmax(sims))
-        mentioned = any(_contains_words(q_words, n.split()) for n in names if n)
+        mentioned = any(_mentions(q_words, n.split()) for n in names if n)
         sim = float(sims[j])
         return _Scored(label, cat_name, sim + (self.mention_bonus if mentioned else 0.0), sim, phrases[j], mentioned)
 
@@ -252,9 +258,20 @@ class KnowledgeReasoner:
                           reasoning=f"{why_task}; {why_obj}; {why_part}")
 
 
-def _contains_words(words: list[str], seq: list[str]) -> bool:
+def _mentions(words: list[str], seq: list[str]) -> bool:
+    """``seq`` occurs in ``words`` as a noun phrase (a name in ``_FUNCTION_WORD_NAMES`` needs a
+    noun marker before it or "of" after it: "a can of soup" yes, "so I can drink" no)."""
     n = len(seq)
-    return n > 0 and any(words[i:i + n] == seq for i in range(len(words) - n + 1))
+    for i in range(len(words) - n + 1):
+        if n == 0 or words[i:i + n] != seq:
+            continue
+        if n == 1 and seq[0] in _FUNCTION_WORD_NAMES:
+            before = words[i - 1] if i > 0 else ""
+            after = words[i + 1] if i + 1 < len(words) else ""
+            if before not in _NOUN_MARKERS and after != "of":
+                continue
+        return True
+    return False
 
 
 def _named_part(cat: Category, q_words: list[str]) -> str | None:
