@@ -7,8 +7,9 @@
   3x3 cells, the cell holding most part-mask pixels, the grasp whose projected
   centre is nearest to that cell's centre (pixels).
 * ``ours`` (:class:`PartContactSelector`): both finger contacts on the part's
-  3D points, score / distance to the part centroid with a 1 cm floor, grasps
-  crowding the object's other parts down-weighted, and a reachability check
+  3D points and neither finger pad sweeping through the object's other parts,
+  score / distance to the part centroid with a 1 cm floor, grasps crowding
+  the object's other parts down-weighted, and a reachability check
   through ``context.extra["reachable"]``.
 
 Every selector returns a re-ordered (possibly filtered) :class:`Grasps`; its
@@ -154,7 +155,8 @@ class GridSelector:
 
 
 class PartContactSelector:
-    """Ours: only grasps whose both finger contacts lie on the part's 3D points, ranked by
+    """Ours: only grasps whose both finger contacts lie on the part's 3D points and whose
+    finger pads, as they close, sweep through no point of the object's other parts, ranked by
     score / distance to the part centroid (floored at ``min_distance_m``, so that
     grasps within a centimetre of the centre compete on quality), with grasps whose
     fingertip centre is closer than ``min_clearance_m`` to the object's other parts
@@ -170,13 +172,15 @@ class PartContactSelector:
 
     def __init__(self, contact_tol_m: float = 0.006, min_distance_m: float = 0.01,
                  min_clearance_m: float = 0.015, crowded_factor: float = 0.3, other_part_gap_m: float = 0.005,
-                 max_reach_checks: int = 12) -> None:
+                 max_reach_checks: int = 12, pad_inset_m: float = 0.004, pad_margin_m: float = 0.004) -> None:
         self.contact_tol_m = float(contact_tol_m)
         self.min_distance_m = float(min_distance_m)
         self.min_clearance_m = float(min_clearance_m)
         self.crowded_factor = float(crowded_factor)
         self.other_part_gap_m = float(other_part_gap_m)
         self.max_reach_checks = int(max_reach_checks)
+        self.pad_inset_m = float(pad_inset_m)
+        self.pad_margin_m = float(pad_margin_m)
 
     def rank(self, grasps: Grasps, part_pts: np.ndarray, T_world_camera: np.ndarray | None,
              object_pts: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
@@ -191,17 +195,48 @@ class PartContactSelector:
         centroid = part_pts.mean(axis=0)
         d_centroid = np.maximum(np.linalg.norm(grasps.centers - centroid, axis=1), self.min_distance_m)
         blended = grasps.score / d_centroid
+        pads_clear = np.ones(len(grasps), bool)
         if object_pts is not None and len(object_pts) > 3:
             # keep the fingers off the object's other parts (a finger there is a wrong-part grasp)
             obj = np.asarray(object_pts, float)
             d_part, _ = tree.query(obj, k=1)
             other = obj[d_part > self.other_part_gap_m]
             if len(other):
-                d_other, _ = cKDTree(other).query(grasps.centers, k=1)
+                other_tree = cKDTree(other)
+                d_other, _ = other_tree.query(grasps.centers, k=1)
                 blended = np.where(d_other >= self.min_clearance_m, blended, self.crowded_factor * blended)
+                pads_clear = ~self._pads_touch(grasps, other, other_tree)
+        on_part &= pads_clear
         pool = np.flatnonzero(on_part) if on_part.any() else np.arange(len(grasps))
         order = pool[np.argsort(-blended[pool], kind="stable")]
         return order, blended
+
+    def _pads_touch(self, grasps: Grasps, other: np.ndarray, other_tree: cKDTree) -> np.ndarray:
+        """(N,) True where a point of the object's other parts lies in the volume a finger pad
+        sweeps as it closes onto the contact: outward of the grasp width by the finger
+        thickness, inward by ``pad_inset_m``, ``pad_margin_m`` wider than the finger across
+        (y) and over the finger's length along the approach (Panda hand model)."""
+        from .collision import PANDA_HAND as hand
+        n = len(grasps)
+        touch = np.zeros(n, bool)
+        if n == 0 or len(other) == 0:
+            return touch
+        centres = grasps.centers
+        R = grasps.poses[:, :3, :3]
+        half = 0.5 * np.asarray(grasps.width_m, float)
+        z0, z1 = hand.finger_z_m
+        reach = float(np.max(half)) + hand.finger_thickness_m + abs(z0) + hand.finger_width_m
+        near = other_tree.query_ball_point(centres, r=reach)
+        for i, idx in enumerate(near):
+            if not idx:
+                continue
+            loc = (other[idx] - centres[i]) @ R[i]
+            ax = np.abs(loc[:, 0])
+            inside = ((ax > half[i] - self.pad_inset_m) & (ax < half[i] + hand.finger_thickness_m)
+                      & (np.abs(loc[:, 1]) < 0.5 * hand.finger_width_m + self.pad_margin_m)
+                      & (loc[:, 2] > z0) & (loc[:, 2] < z1))
+            touch[i] = bool(inside.any())
+        return touch
 
     def select(self, grasps: Grasps, grounding: Grounding | None, observation: Observation,
                context: GraspContext) -> Grasps:
