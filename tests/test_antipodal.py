@@ -6,7 +6,7 @@ import trimesh
 
 from affordgrasp import registry
 from affordgrasp.errors import ConfigError, InputError
-from affordgrasp.grasping.antipodal import AntipodalGenerator, estimate_table_height
+from affordgrasp.grasping.antipodal import AntipodalGenerator, estimate_table_height, fill_occluded
 from affordgrasp.grasping.base import GraspContext
 from affordgrasp.grasping.bench_grasp import (
     default_intrinsics,
@@ -172,3 +172,22 @@ def test_reachability_callback_filters():
     none = AntipodalGenerator().propose(ctx)
     assert len(none) == 0 and "reachable" in none.info["reason"]
     assert T_cw.shape == (4, 4)
+
+
+def test_occlusion_fill_extends_other_objects_along_the_ray():
+    own = np.array([[0.0, 0.0, 0.60], [0.005, 0.0, 0.60]])          # the target object
+    other = np.array([[0.1, 0.0, 0.50], [0.0, 0.1, 0.55]])         # two points of a neighbour
+    scene = np.concatenate([own, other])
+    out = fill_occluded(scene, own, depth_m=0.02, step_m=0.005, own_gap_m=0.005)
+    assert len(out) == len(scene) + 2 * 4                          # 4 steps behind each neighbour point
+    added = out[len(scene):]
+    for p in other:                                                 # on the ray through p, behind it
+        ray = p / np.linalg.norm(p)
+        mine = added[np.linalg.norm(np.cross(added, ray), axis=1) < 1e-9]
+        assert len(mine) == 4 and np.all(mine @ ray > np.linalg.norm(p))
+        assert np.isclose((mine @ ray).max() - np.linalg.norm(p), 0.02)
+    # nothing is added behind the target itself, and a zero depth adds nothing
+    assert not np.any(np.linalg.norm(added[:, None] - own[None], axis=2) < 0.004)
+    assert len(fill_occluded(scene, own, 0.0, 0.005, 0.005)) == len(scene)
+    with pytest.raises(ConfigError):
+        AntipodalGenerator(occlusion_fill_m=-0.01)

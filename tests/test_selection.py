@@ -2,6 +2,7 @@
 
 import numpy as np
 import pytest
+from scipy.spatial import cKDTree
 
 from affordgrasp import registry
 from affordgrasp.errors import InputError
@@ -120,3 +121,25 @@ def test_empty_and_bad_inputs():
     g = _grasps([_pixel_point(20, 20)], [0.5])
     out = PaperSelector().select(g, no_depth, obs, ctx)
     assert len(out) == 0 and "no depth" in out.info["reason"]
+
+
+def test_ours_rejects_a_finger_pad_on_another_part():
+    # a bar-shaped part along y at x=0, the object's other part a block just outside the +x pad of
+    # grasp A (closing along x, width 2 cm: pads at x = +-1 cm); grasp B on the same bar is clear
+    ys = np.linspace(-0.05, 0.05, 41)
+    part = np.array([[x, y, z] for y in ys for x in (-0.01, 0.0, 0.01) for z in (0.50, 0.51)])
+    other = np.array([[x, y, 0.505] for x in (0.014, 0.018, 0.022) for y in np.linspace(0.030, 0.05, 6)])
+    obj = np.concatenate([part, other])
+    a = [0.0, 0.04, 0.505]  # fingertip centres at the bar's middle height, approach +z
+    b = [0.0, -0.03, 0.505]
+    g = _grasps([a, b], [0.9, 0.5],
+                contacts=np.array([[[-0.01, 0.04, 0.505], [0.01, 0.04, 0.505]],
+                                   [[-0.01, -0.03, 0.505], [0.01, -0.03, 0.505]]]))
+    sel = PartContactSelector(min_distance_m=0.1)  # equal centroid terms: score alone would pick A
+    order, _ = sel.rank(g, part, None, obj)
+    assert order.tolist() == [1]
+    touch = sel._pads_touch(g, other, cKDTree(other))
+    assert touch.tolist() == [True, False]
+    # without the object context both grasps are on the part and the better score wins
+    order2, _ = sel.rank(g, part, None, None)
+    assert order2[0] == 0

@@ -32,8 +32,9 @@ METHODS: dict[str, dict[str, Any]] = {
     "thinkgrasp": {"cloud": "object", "selector": "grid"},
     # the paper: part mask -> masked cloud -> generator -> argmax score / distance to part centroid
     "affordgrasp": {"cloud": "part", "selector": "paper"},
-    # ours: grasps on the part cloud with the whole object as context (gravity torque, clearance from
-    # the other parts), both contacts required on the part, reachability checked before choosing
+    # ours: grasps on the part cloud with the whole object as context (gravity torque in the generator's
+    # score, clearance from the other parts), both contacts on the part and neither finger pad on
+    # another part, reachability checked before choosing
     "ours": {"cloud": "part", "selector": "ours"},
 }
 

@@ -8,6 +8,7 @@ reaches only the ``oracle`` backends, which are named as such in the record.
 from __future__ import annotations
 
 import hashlib
+import json
 import time
 import traceback
 from typing import Any
@@ -124,6 +125,9 @@ def run_episode(spec) -> dict[str, Any]:
                       failure=None if outcome.success else (outcome.failure or "slipped"))
         record["outcome"] = {k: v for k, v in outcome.to_dict().items() if k != "details"}
         held = outcome.details.get("held_object") if outcome.details else None
+        if outcome.details:
+            # where and how it failed (phase, what moved, contacts): JSON-able summary of the details
+            record["execution"] = json.loads(json.dumps(outcome.details, default=str))
         if held is not None:
             record["held_object"] = held
         if method == "graspnet":

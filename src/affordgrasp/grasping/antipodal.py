@@ -75,6 +75,11 @@ class AntipodalConfig:
     max_raise_m: candidates whose hand would dip below the table are raised by up to this much.
     torque_scale_m: with ``context.object_points_cam``, grasps whose closing line passes farther than
         this (horizontally) from the object's centroid get no stability credit (gravity torque).
+    occlusion_fill_m: > 0: the unseen depth behind every visible surface of the *other* objects
+        (scene points away from the target object) is taken as occupied for this far along the
+        camera ray, so that a finger or the palm does not land on the hidden back of a neighbour
+        (0 = only what the camera sees is an obstacle).
+    occlusion_fill_step_m: spacing of the filled points along the ray.
     max_grasps: grasps returned (best first).
     max_stage2: batch size of the palm and approach-sweep check (best preliminary score first).
     min_survivors: batches stop once this many candidates passed every check.
@@ -117,6 +122,8 @@ class AntipodalConfig:
     ik_checks: int = 40
     nms_dist_m: float = 0.006
     nms_angle_deg: float = 15.0
+    occlusion_fill_m: float = 0.0
+    occlusion_fill_step_m: float = 0.005
     seed: int = 0
 
     def __post_init__(self) -> None:
@@ -125,6 +132,8 @@ class AntipodalConfig:
         if not (0 < self.min_width_m < self.max_width_m <= GRIPPER_MAX_WIDTH_M):
             raise ConfigError("antipodal: need 0 < min_width_m < max_width_m <= "
                               f"{GRIPPER_MAX_WIDTH_M} (got {self.min_width_m}, {self.max_width_m})")
+        if not (self.occlusion_fill_m >= 0 and self.occlusion_fill_step_m > 0):
+            raise ConfigError("antipodal: need occlusion_fill_m >= 0 and occlusion_fill_step_m > 0")
         for name in ("num_seeds", "max_grasps", "normal_k", "max_target_points", "max_scene_points"):
             if int(getattr(self, name)) <= 0:
                 raise ConfigError(f"antipodal: {name} must be a positive integer")
@@ -177,6 +186,30 @@ def estimate_table_height(scene_pts_cam: np.ndarray, T_world_camera: np.ndarray 
     if sel.sum() < 0.15 * len(zw):
         return None
     return float(np.median(zw[sel]))
+
+
+def fill_occluded(scene_cam: np.ndarray, own_cam: np.ndarray, depth_m: float, step_m: float, own_gap_m: float,
+                  floor_z_world: float | None = None, T_world_camera: np.ndarray | None = None) -> np.ndarray:
+    """``scene_cam`` plus points behind each point that is not within ``own_gap_m`` of ``own_cam``
+    (the target object), every ``step_m`` up to ``depth_m`` along the camera ray (camera frame,
+    origin at the optical centre); filled points below ``floor_z_world`` (with the camera pose)
+    are dropped."""
+    if len(scene_cam) == 0 or depth_m <= 0:
+        return scene_cam
+    if len(own_cam):
+        d_own, _ = cKDTree(own_cam).query(scene_cam, k=1, distance_upper_bound=2 * own_gap_m)
+        src = scene_cam[~np.isfinite(d_own)]
+    else:
+        src = scene_cam
+    if len(src) == 0:
+        return scene_cam
+    ray = src / np.maximum(np.linalg.norm(src, axis=1, keepdims=True), 1e-9)
+    steps = np.arange(1, int(np.floor(depth_m / max(step_m, 1e-4) + 1e-9)) + 1) * step_m
+    filled = (src[None, :, :] + steps[:, None, None] * ray[None, :, :]).reshape(-1, 3)
+    if floor_z_world is not None and T_world_camera is not None:
+        T = np.asarray(T_world_camera, dtype=float)
+        filled = filled[filled @ T[2, :3] + T[2, 3] > floor_z_world]
+    return np.concatenate([scene_cam, filled]) if len(filled) else scene_cam
 
 
 class AntipodalGenerator:
@@ -239,6 +272,10 @@ class AntipodalGenerator:
             zw = scene @ T[2, :3] + T[2, 3]
             scene = scene[zw > table_z + cfg.table_band_m]
         scn = voxel_downsample(scene, cfg.scene_voxel_m, cfg.max_scene_points, cfg.seed + 1)
+        if cfg.occlusion_fill_m > 0 and len(scn):
+            scn = fill_occluded(scn, obj if obj is not None and len(obj) else tgt, cfg.occlusion_fill_m,
+                                cfg.occlusion_fill_step_m, cfg.scene_voxel_m,
+                                None if table_z is None else table_z + cfg.table_band_m, context.T_world_camera)
         # the target must be part of the collision cloud even when the caller forgot it
         scn = np.concatenate([scn, tgt]) if len(scn) == 0 else scn
         d_t, _ = cKDTree(tgt).query(scn, k=1, distance_upper_bound=cfg.scene_voxel_m)
