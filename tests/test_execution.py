@@ -94,3 +94,36 @@ def test_judge_rules():
     other = [HoldSample(2.0, {1: 0.0, 2: 0.15}, {9: set(), 10: set()}, {9: {2}, 10: {2}})]
     out = judge(1, [0], [2], z0, other, f)
     assert out.failure == "wrong_object" and out.others_disturbed
+
+
+@pytest.mark.slow
+def test_reachable_sees_observed_obstacles_in_the_arms_way():
+    import pybullet as p
+
+    from affordgrasp.sim.execution import make_reachable
+    from affordgrasp.sim.scenes import make_scene
+
+    scene = make_scene("single", "screwdriver", 0)
+    try:
+        obs = scene.render().observation
+        T_wc = obs.T_world_camera
+        T, _ = _part_grasp(scene, "handle", height_frac=0.6)
+        T_cam = np.linalg.inv(T_wc) @ T
+        assert make_reachable(scene, T_wc)(T_cam)
+        # the scene's own cloud (the screwdriver lies low) does not block the arm
+        assert make_reachable(scene, T_wc, observation=obs)(T_cam)
+        # a column of points where the forearm is at the grasp's IK solution blocks it
+        robot, cid = scene.world.robot, scene.world.client
+        q = robot.solve_ik(T)
+        saved = [s[0] for s in p.getJointStates(robot.body_id, robot.arm_joints, physicsClientId=cid)]
+        for j, v in zip(robot.arm_joints, q):
+            p.resetJointState(robot.body_id, j, float(v), physicsClientId=cid)
+        lo, hi = (np.asarray(v) for v in p.getAABB(robot.body_id, 4, physicsClientId=cid))
+        for j, v in zip(robot.arm_joints, saved):
+            p.resetJointState(robot.body_id, j, float(v), physicsClientId=cid)
+        column = np.linspace(lo, hi, 20)
+        assert not make_reachable(scene, T_wc, obstacles_world=column)(T_cam)
+        # the same points far away block nothing
+        assert make_reachable(scene, T_wc, obstacles_world=column + [0, 0, 1.0])(T_cam)
+    finally:
+        scene.close()

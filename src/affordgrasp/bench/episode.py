@@ -94,8 +94,8 @@ def run_episode(spec) -> dict[str, Any]:
         if cfg.use_reasoner and cfg.grounder == "oracle":
             grounding_context = {"instance_mask": render.instance_mask, "part_masks": render.part_masks,
                                  "labels": render.labels, "target_instance": target.instance_id}
-        # IK for the grasp and the pre-grasp, arm clear of the table: what a motion planner would check
-        reachable = make_reachable(scene, obs.T_world_camera)
+        # IK for the grasp and the pre-grasp, arm clear of the table and of the observed cloud: what a motion planner would check
+        reachable = make_reachable(scene, obs.T_world_camera, observation=obs)
 
         try:
             result = pipe.plan(obs, instr["instruction"], visible, grounding_context=grounding_context,

@@ -52,7 +52,7 @@ def run_episode(setting: str, category: str, seed: int, selector: str = "paper",
             return rec
         T_wc = obs.T_world_camera
 
-        reachable = make_reachable(scene, T_wc)
+        reachable = make_reachable(scene, T_wc, observation=obs)
 
         ctx = GraspContext(points_cam=obs.points_cam(part_mask), scene_points_cam=obs.points_cam(),
                            T_world_camera=T_wc, object_points_cam=obs.points_cam(obj_mask),

@@ -68,7 +68,7 @@ def run(args) -> int:
         robot = scene.world.robot
         T_wc = obs.T_world_camera
         result = pipe.plan(obs, args.instruction, visible, grounding_context=ctx,
-                           extra={"reachable": make_reachable(scene, T_wc)})
+                           extra={"reachable": make_reachable(scene, T_wc, observation=obs)})
         a = result.affordance
         print(f"instruction: {args.instruction!r}")
         if a is not None:

@@ -75,14 +75,75 @@ def _touching(client: int, a: int, b: int, min_force_n: float = 1.0) -> bool:
     return any(c[9] > min_force_n for c in p.getContactPoints(bodyA=a, bodyB=b, physicsClientId=client))
 
 
+#: arm links whose boxes are checked against the observed cloud (panda_link3 to panda_link6: the
+#: upper arm, elbow and forearm; the wrist and hand sit next to the target by design)
+ARM_CHECK_LINKS = (2, 3, 4, 5)
+
+
+_LINK_HULLS: dict[tuple[str, int], np.ndarray | None] = {}
+
+
+def _link_hull(client: int, body: int, link: int) -> np.ndarray | None:
+    """(F, 4) outward facet planes [n, d] (n.x + d <= 0 inside) of a link's collision shape, in the
+    link's centre-of-mass frame (the frame ``getLinkState`` reports first); None without a mesh.
+    PyBullet collides with the convex hull of a mesh, so the hull is the shape it uses."""
+    from scipy.spatial import ConvexHull
+
+    shapes = p.getCollisionShapeData(body, link, physicsClientId=client)
+    key = (repr([(sh[2], sh[3], sh[4], tuple(sh[5]), tuple(sh[6])) for sh in shapes]), link)
+    if key in _LINK_HULLS:
+        return _LINK_HULLS[key]
+    planes = None
+    pts = []
+    for sh in shapes:
+        if sh[2] != p.GEOM_MESH:
+            continue
+        fname = sh[4].decode() if isinstance(sh[4], bytes) else str(sh[4])
+        try:
+            import trimesh
+
+            v = np.asarray(trimesh.load(fname, force="mesh").vertices, float) * np.asarray(sh[3], float)
+        except Exception:  # noqa: BLE001 - an unreadable mesh: no hull, the link is not checked
+            continue
+        R = np.asarray(p.getMatrixFromQuaternion(sh[6]), float).reshape(3, 3)
+        pts.append(v @ R.T + np.asarray(sh[5], float))
+    if pts:
+        planes = ConvexHull(np.concatenate(pts)).equations
+    _LINK_HULLS[key] = planes
+    return planes
+
+
+def observed_obstacles(observation, table_z: float, above_m: float = 0.015, voxel_m: float = 0.01) -> np.ndarray:
+    """World points of ``observation`` higher than ``table_z + above_m``, one per ``voxel_m`` cell."""
+    from ..grasping.normals import voxel_downsample
+
+    T = getattr(observation, "T_world_camera", None)
+    if T is None:
+        return np.zeros((0, 3))
+    pts = observation.points_cam()
+    pts = pts @ np.asarray(T, float)[:3, :3].T + np.asarray(T, float)[:3, 3]
+    pts = pts[pts[:, 2] > table_z + above_m]
+    return voxel_downsample(pts, voxel_m) if len(pts) else pts
+
+
 def make_reachable(scene, T_world_camera: np.ndarray, pregrasp_m: float = 0.10,
-                   table_margin_m: float = 0.003) -> Callable[[np.ndarray], bool]:
+                   table_margin_m: float = 0.003, observation=None, obstacles_world: np.ndarray | None = None,
+                   obstacle_margin_m: float = 0.01, check_links: tuple[int, ...] = ARM_CHECK_LINKS,
+                   transit_height_m: float = ExecConfig.transit_height_m) -> Callable[[np.ndarray], bool]:
     """A ``reachable(T_camera_grasp) -> bool`` callback for :class:`GraspContext.extra`.
 
     True when IK solves both the grasp and its pre-grasp (``pregrasp_m`` back
     along the approach) and, at both solutions, no arm or hand link comes
     within ``table_margin_m`` of the table (the hand itself is checked by the
-    generator's box model). The simulation state is restored.
+    generator's box model) and, with ``obstacles_world`` (the observed cloud
+    above the table, world frame), no point lies within ``obstacle_margin_m``
+    of the world box of the arm links ``check_links`` (a tall neighbour in the
+    forearm's way), nor in the boxes of the hand and fingers at the pre-grasp and
+    at the top of the vertical descent to it (``transit_height_m`` above the table,
+    as :func:`execute_grasp` moves). Only the robot's own model and the camera's points are
+    used, never the simulator's objects. ``observation`` (with ``T_world_camera``) gives
+    ``obstacles_world`` as its points more than 1.5 cm above the table, on a 1 cm grid.
+    The simulation state is restored.
     """
     world = scene.world
     robot = world.robot
@@ -91,17 +152,48 @@ def make_reachable(scene, T_world_camera: np.ndarray, pregrasp_m: float = 0.10,
     T_wc = np.asarray(T_world_camera, dtype=float)
     arm = tuple(robot.arm_joints)
 
-    def clear_of_table(q: np.ndarray) -> bool:
-        if table_id is None:
+    obst = None
+    if obstacles_world is None and observation is not None:
+        obstacles_world = observed_obstacles(observation, world.table_z)
+    if obstacles_world is not None:
+        obst = np.asarray(obstacles_world, dtype=float).reshape(-1, 3)
+        obst = obst[np.all(np.isfinite(obst), axis=1)]
+        if len(obst) == 0:
+            obst = None
+
+    hand_links = (robot.hand_link,) + tuple(robot.finger_links)
+
+    def clear_of_table(q: np.ndarray, extra_links: tuple[int, ...] = ()) -> bool:
+        if table_id is None and obst is None:
             return True
         saved = [s[0] for s in p.getJointStates(robot.body_id, arm, physicsClientId=client)]
         try:
             for j, v in zip(arm, q):
                 p.resetJointState(robot.body_id, j, float(v), physicsClientId=client)
-            pts = p.getClosestPoints(robot.body_id, table_id, table_margin_m, physicsClientId=client)
-            # arm links 2-7 only: links 0-1 stand on the table; the hand and fingers are the
-            # generator's business (they may come close to the table for flat objects)
-            return not any(2 <= c[3] < robot.hand_link for c in pts)
+            if table_id is not None:
+                pts = p.getClosestPoints(robot.body_id, table_id, table_margin_m, physicsClientId=client)
+                # arm links 2-7 only: links 0-1 stand on the table; the hand and fingers are the
+                # generator's business (they may come close to the table for flat objects)
+                if any(2 <= c[3] < robot.hand_link for c in pts):
+                    return False
+            if obst is not None:
+                for link in tuple(check_links) + tuple(extra_links):
+                    lo, hi = p.getAABB(robot.body_id, link, physicsClientId=client)
+                    near = obst[np.all((obst >= np.asarray(lo) - obstacle_margin_m)
+                                       & (obst <= np.asarray(hi) + obstacle_margin_m), axis=1)]
+                    if len(near) == 0:
+                        continue
+                    planes = _link_hull(client, robot.body_id, link)
+                    if planes is None:
+                        return False  # no shape to test against: its box is all we know
+                    st = p.getLinkState(robot.body_id, link, computeForwardKinematics=True,
+                                        physicsClientId=client)
+                    R = np.asarray(p.getMatrixFromQuaternion(st[1]), float).reshape(3, 3)
+                    local = (near - np.asarray(st[0], float)) @ R
+                    # within the margin of every facet plane: inside the hull grown by the margin
+                    if np.any(np.max(local @ planes[:, :3].T + planes[:, 3], axis=1) < obstacle_margin_m):
+                        return False
+            return True
         finally:
             for j, v in zip(arm, saved):
                 p.resetJointState(robot.body_id, j, float(v), physicsClientId=client)
@@ -114,7 +206,20 @@ def make_reachable(scene, T_world_camera: np.ndarray, pregrasp_m: float = 0.10,
         T_pre = np.array(T_w)
         T_pre[:3, 3] -= pregrasp_m * T_w[:3, 2] / np.linalg.norm(T_w[:3, 2])
         q_pre = robot.solve_ik(T_pre, seed=q)
-        return q_pre is not None and clear_of_table(q_pre)
+        if q_pre is None:
+            return False
+        if obst is None:
+            return clear_of_table(q_pre)
+        # the hand itself at the pre-grasp and at the top of the straight descent to it (the way
+        # execute_grasp comes in): nothing observed may be in its box there
+        if not clear_of_table(q_pre, hand_links):
+            return False
+        T_above = np.array(T_pre)
+        T_above[2, 3] = max(T_pre[2, 3], world.table_z + transit_height_m)
+        if T_above[2, 3] <= T_pre[2, 3] + 1e-6:
+            return True
+        q_above = robot.solve_ik(T_above, seed=q_pre)
+        return q_above is None or clear_of_table(q_above, hand_links)
 
     return reachable
 
