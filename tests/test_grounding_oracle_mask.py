@@ -139,7 +139,7 @@ def test_mask_errors(tmp_path):
     with pytest.raises(InputError, match="not found"):
         MaskGrounder(mask=tmp_path / "missing.png")
     (tmp_path / "bad.png").write_text("not an image")
-    with pytest.raises(InputError, match="not a readable image"):
+    with pytest.raises(InputError, match="cannot read"):
         MaskGrounder(mask=tmp_path / "bad.png")
     with pytest.raises(InputError, match="needs a mask"):
         MaskGrounder().ground(_obs(), _aff())

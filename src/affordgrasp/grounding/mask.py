@@ -35,13 +35,10 @@ def load_mask(source: MaskLike, what: str = "mask") -> np.ndarray:
             except (OSError, ValueError) as e:
                 raise InputError(f"{what} file {path} is not a readable .npy array: {e}") from None
         else:
-            from PIL import Image, UnidentifiedImageError
+            from ..io import open_image
 
-            try:
-                with Image.open(path) as im:
-                    arr = np.asarray(im)
-            except (OSError, UnidentifiedImageError) as e:
-                raise InputError(f"{what} file {path} is not a readable image: {e}") from None
+            with open_image(path, what) as im:
+                arr = np.asarray(im)
     else:
         arr = np.asarray(source)
     if arr.ndim == 3 and arr.shape[2] in (2, 4):  # LA / RGBA: drop alpha
