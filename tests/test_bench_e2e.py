@@ -50,6 +50,10 @@ def test_cli_writes_outputs(reference):
         if r["method"] == "affordgrasp":
             assert r["backends"]["reasoner"] == "oracle" and r["backends"]["grounder"] == "oracle"
             assert r["chosen_part"] == "handle"
+    raw = [json.loads(line) for line in (reference / "episodes.jsonl").read_text().splitlines() if line.strip()]
+    for r in raw:  # every executed episode says how far it got (phase) and what moved or touched
+        if "grasp" in r:
+            assert r["execution"]["phase"] in ("ik", "transit", "approach", "close", "lift", "hold", "done"), r
     report = (reference / "report.md").read_text()
     assert "reported in the paper" in report and "oracle" in report.lower()
     # the physics decides: at least the paper's method lifts something by its handle here
