@@ -39,7 +39,7 @@ from scipy.spatial import cKDTree
 
 from ..errors import ConfigError, InputError
 from ..types import GRIPPER_DEPTH_M, GRIPPER_MAX_WIDTH_M, Grasps
-from .base import GraspContext
+from .base import GraspContext, reachability
 from .collision import PANDA_HAND, evaluate_candidates, lowest_point_z, palm_and_sweep_collision
 from .normals import as_cloud, estimate_normals, voxel_downsample
 
@@ -495,17 +495,13 @@ class AntipodalGenerator:
         poses[:, :3, 3] = cen - GRIPPER_DEPTH_M * R[:, :, 2]
         poses[:, 3, 3] = 1.0
         out = Grasps(poses, width, score, contacts, "camera")
-        reach = context.extra.get("reachable") if isinstance(context.extra, dict) else None
+        reach = reachability(context)
         n_checked = 0
-        if callable(reach) and cfg.ik_checks > 0:
+        if reach is not None and cfg.ik_checks > 0:
             ok = []
             for k in np.argsort(-out.score, kind="stable")[: cfg.ik_checks]:
                 n_checked += 1
-                try:
-                    good = bool(reach(out.poses[k]))
-                except Exception:  # noqa: BLE001 - a broken callback must not lose the grasps
-                    good = True
-                if good:
+                if reach(out.poses[k]):
                     ok.append(int(k))
             if not ok:
                 g_empty = self._empty(f"no reachable grasp among the best {n_checked}", t0)

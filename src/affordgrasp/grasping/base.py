@@ -7,6 +7,7 @@ in the gripper convention of :mod:`affordgrasp.types`.
 from __future__ import annotations
 
 from dataclasses import dataclass, field
+from collections.abc import Callable
 from typing import Any, Protocol, runtime_checkable
 
 import numpy as np
@@ -28,6 +29,22 @@ class GraspContext:
     T_world_camera: np.ndarray | None = None
     object_points_cam: np.ndarray | None = None
     extra: dict[str, Any] = field(default_factory=dict)
+
+
+def reachability(context: GraspContext | None) -> Callable[[np.ndarray], bool] | None:
+    """``context.extra["reachable"]`` (pose -> bool) wrapped so that a callback that raises counts
+    as reachable (a broken check must not lose the grasps); None when there is no callback."""
+    reach = context.extra.get("reachable") if context is not None and isinstance(context.extra, dict) else None
+    if not callable(reach):
+        return None
+
+    def safe(pose: np.ndarray) -> bool:
+        try:
+            return bool(reach(pose))
+        except Exception:  # noqa: BLE001 - see the docstring
+            return True
+
+    return safe
 
 
 @runtime_checkable

@@ -19,14 +19,13 @@ empty when it is.
 
 from __future__ import annotations
 
-from collections.abc import Callable
-
 import numpy as np
 from scipy.spatial import cKDTree
 
 from ..errors import InputError
 from ..types import Grasps, Grounding, Observation
-from .base import GraspContext
+from .base import GraspContext, reachability
+from .collision import PANDA_HAND
 
 
 def _finish(grasps: Grasps, order: np.ndarray, name: str, **info) -> Grasps:
@@ -66,6 +65,19 @@ def _check(grasps: Grasps, name: str) -> Grasps | None:
     return None
 
 
+def _part_cloud_or_early(grasps: Grasps, grounding: Grounding | None, observation: Observation,
+                         context: GraspContext | None, name: str, no_depth: str
+                         ) -> tuple[np.ndarray, Grasps | None]:
+    """The part cloud, or the answer to return at once (no grasps, or a part with no depth)."""
+    early = _check(grasps, name)
+    if early is not None:
+        return np.zeros((0, 3)), early
+    pts = part_points(grounding, observation, context)
+    if len(pts) == 0:
+        return pts, _empty(grasps, name, no_depth)
+    return pts, None
+
+
 class TopScoreSelector:
     """Highest generator score first."""
 
@@ -93,12 +105,10 @@ class PaperSelector:
 
     def select(self, grasps: Grasps, grounding: Grounding | None, observation: Observation,
                context: GraspContext) -> Grasps:
-        early = _check(grasps, self.name)
+        pts, early = _part_cloud_or_early(grasps, grounding, observation, context, self.name,
+                                          "part mask has no depth: no centroid to select by")
         if early is not None:
             return early
-        pts = part_points(grounding, observation, context)
-        if len(pts) == 0:
-            return _empty(grasps, self.name, "part mask has no depth: no centroid to select by")
         centroid = pts.mean(axis=0)
         d = np.maximum(np.linalg.norm(grasps.centers - centroid, axis=1), self.min_distance_m)
         ratio = grasps.score / d
@@ -216,7 +226,7 @@ class PartContactSelector:
         sweeps as it closes onto the contact: outward of the grasp width by the finger
         thickness, inward by ``pad_inset_m``, ``pad_margin_m`` wider than the finger across
         (y) and over the finger's length along the approach (Panda hand model)."""
-        from .collision import PANDA_HAND as hand
+        hand = PANDA_HAND
         n = len(grasps)
         touch = np.zeros(n, bool)
         if n == 0 or len(other) == 0:
@@ -240,30 +250,22 @@ class PartContactSelector:
 
     def select(self, grasps: Grasps, grounding: Grounding | None, observation: Observation,
                context: GraspContext) -> Grasps:
-        early = _check(grasps, self.name)
+        pts, early = _part_cloud_or_early(grasps, grounding, observation, context, self.name,
+                                          "part mask has no depth")
         if early is not None:
             return early
-        pts = part_points(grounding, observation, context)
-        if len(pts) == 0:
-            return _empty(grasps, self.name, "part mask has no depth")
         T_wc = context.T_world_camera if context is not None and context.T_world_camera is not None \
             else getattr(observation, "T_world_camera", None)
         obj_pts = context.object_points_cam if context is not None else None
         order, _ = self.rank(grasps, pts, T_wc, obj_pts)
-        reachable: Callable | None = None
-        if context is not None and isinstance(context.extra, dict):
-            reachable = context.extra.get("reachable")
+        reachable = reachability(context)
         checked = 0
-        if callable(reachable) and len(order):
+        if reachable is not None and len(order):
             ok_first = None
             bad: list[int] = []
             for k, gi in enumerate(order[: self.max_reach_checks]):
                 checked += 1
-                try:
-                    ok = bool(reachable(grasps.poses[gi]))
-                except Exception:  # noqa: BLE001 - a failing callback must not lose the episode
-                    ok = True
-                if ok:
+                if reachable(grasps.poses[gi]):
                     ok_first = k
                     break
                 bad.append(int(gi))

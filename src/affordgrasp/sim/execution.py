@@ -22,7 +22,7 @@ import numpy as np
 import pybullet as p
 
 from ..errors import InputError
-from ..types import GRIPPER_MAX_WIDTH_M, Outcome
+from ..types import GRIPPER_MAX_WIDTH_M, Outcome, transform_points
 from .robot import READY_JOINTS
 from .success import LIFT_MIN_M, OTHERS_MAX_M, body_positions, judge, sample_hold
 
@@ -75,8 +75,8 @@ def _touching(client: int, a: int, b: int, min_force_n: float = 1.0) -> bool:
     return any(c[9] > min_force_n for c in p.getContactPoints(bodyA=a, bodyB=b, physicsClientId=client))
 
 
-#: arm links whose boxes are checked against the observed cloud (panda_link3 to panda_link6: the
-#: upper arm, elbow and forearm; the wrist and hand sit next to the target by design)
+#: arm links checked against the observed cloud (panda_link3 to panda_link6: the upper arm, elbow
+#: and forearm; the wrist and hand sit next to the target by design)
 ARM_CHECK_LINKS = (2, 3, 4, 5)
 
 
@@ -120,8 +120,7 @@ def observed_obstacles(observation, table_z: float, above_m: float = 0.015, voxe
     T = getattr(observation, "T_world_camera", None)
     if T is None:
         return np.zeros((0, 3))
-    pts = observation.points_cam()
-    pts = pts @ np.asarray(T, float)[:3, :3].T + np.asarray(T, float)[:3, 3]
+    pts = transform_points(T, observation.points_cam())
     pts = pts[pts[:, 2] > table_z + above_m]
     return voxel_downsample(pts, voxel_m) if len(pts) else pts
 
@@ -137,8 +136,8 @@ def make_reachable(scene, T_world_camera: np.ndarray, pregrasp_m: float = 0.10,
     within ``table_margin_m`` of the table (the hand itself is checked by the
     generator's box model) and, with ``obstacles_world`` (the observed cloud
     above the table, world frame), no point lies within ``obstacle_margin_m``
-    of the world box of the arm links ``check_links`` (a tall neighbour in the
-    forearm's way), nor in the boxes of the hand and fingers at the pre-grasp and
+    of the collision hull of the arm links ``check_links`` (a tall neighbour in the
+    forearm's way), nor of the hand and fingers at the pre-grasp and
     at the top of the vertical descent to it (``transit_height_m`` above the table,
     as :func:`execute_grasp` moves). Only the robot's own model and the camera's points are
     used, never the simulator's objects. ``observation`` (with ``T_world_camera``) gives
@@ -162,8 +161,11 @@ def make_reachable(scene, T_world_camera: np.ndarray, pregrasp_m: float = 0.10,
             obst = None
 
     hand_links = (robot.hand_link,) + tuple(robot.finger_links)
+    hulls: dict[int, np.ndarray | None] = {}  # link -> facet planes, looked up once per callback
 
-    def clear_of_table(q: np.ndarray, extra_links: tuple[int, ...] = ()) -> bool:
+    def clear(q: np.ndarray, extra_links: tuple[int, ...] = ()) -> bool:
+        """At joint angles ``q``: arm clear of the table, and ``check_links`` + ``extra_links``
+        clear of the observed obstacles."""
         if table_id is None and obst is None:
             return True
         saved = [s[0] for s in p.getJointStates(robot.body_id, arm, physicsClientId=client)]
@@ -183,7 +185,9 @@ def make_reachable(scene, T_world_camera: np.ndarray, pregrasp_m: float = 0.10,
                                        & (obst <= np.asarray(hi) + obstacle_margin_m), axis=1)]
                     if len(near) == 0:
                         continue
-                    planes = _link_hull(client, robot.body_id, link)
+                    if link not in hulls:
+                        hulls[link] = _link_hull(client, robot.body_id, link)
+                    planes = hulls[link]
                     if planes is None:
                         return False  # no shape to test against: its box is all we know
                     st = p.getLinkState(robot.body_id, link, computeForwardKinematics=True,
@@ -201,7 +205,7 @@ def make_reachable(scene, T_world_camera: np.ndarray, pregrasp_m: float = 0.10,
     def reachable(T_camera_grasp: np.ndarray) -> bool:
         T_w = T_wc @ np.asarray(T_camera_grasp, dtype=float)
         q = robot.solve_ik(T_w)
-        if q is None or not clear_of_table(q):
+        if q is None or not clear(q):
             return False
         T_pre = np.array(T_w)
         T_pre[:3, 3] -= pregrasp_m * T_w[:3, 2] / np.linalg.norm(T_w[:3, 2])
@@ -209,17 +213,17 @@ def make_reachable(scene, T_world_camera: np.ndarray, pregrasp_m: float = 0.10,
         if q_pre is None:
             return False
         if obst is None:
-            return clear_of_table(q_pre)
+            return clear(q_pre)
         # the hand itself at the pre-grasp and at the top of the straight descent to it (the way
-        # execute_grasp comes in): nothing observed may be in its box there
-        if not clear_of_table(q_pre, hand_links):
+        # execute_grasp comes in): nothing observed may be near it there
+        if not clear(q_pre, hand_links):
             return False
         T_above = np.array(T_pre)
         T_above[2, 3] = max(T_pre[2, 3], world.table_z + transit_height_m)
         if T_above[2, 3] <= T_pre[2, 3] + 1e-6:
             return True
         q_above = robot.solve_ik(T_above, seed=q_pre)
-        return q_above is None or clear_of_table(q_above, hand_links)
+        return q_above is None or clear(q_above, hand_links)
 
     return reachable
 
