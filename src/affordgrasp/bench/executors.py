@@ -6,17 +6,19 @@ that raises, or whose worker process dies, gives a record with ``failure: "error
 and the reason in ``error``, so one bad episode never stops a run.
 
 At most ``workers`` episodes are in flight at a time, so a KeyboardInterrupt stops
-submitting at once and a crashed worker can be traced to its episode.
+submitting at once and a crashed worker can be traced to its episode. An episode may be given
+a time limit: past it, it is stopped and recorded with ``failure: "timeout"``. A worker that
+dies is replaced and its episode run once more before it is recorded as an error.
 """
 
 from __future__ import annotations
 
 import collections
-import concurrent.futures as cf
 import contextlib
 import importlib
 import json
 import multiprocessing
+import multiprocessing.connection
 import os
 import signal
 import socket
@@ -160,6 +162,20 @@ def run_inprocess(specs: Sequence[EpisodeSpec], episode_fn: str) -> Iterator[Res
 
 # ----------------------------------------------------------------------------- local pool
 
+#: How long a fresh worker process may take to import its episode function (seconds).
+WORKER_START_TIMEOUT_S = 300.0
+#: The longest a wait for workers lasts before the pool looks at deadlines again (seconds).
+_POLL_S = 5.0
+#: Attempts per episode whose worker process dies (the first run plus one retry).
+CRASH_ATTEMPTS = 2
+
+
+def timeout_record(spec: EpisodeSpec, limit_s: float) -> dict:
+    """The record of an episode stopped at its time limit: ``failure: "timeout"``."""
+    return {**error_record(spec, f"the episode ran past its time limit of {limit_s:g} s and was stopped"),
+            "failure": "timeout"}
+
+
 def _pool_init(episode_fn: str) -> None:
     """Worker start: one math thread, SIGINT left to the parent, episode function imported once."""
     os.environ.update(WORKER_ENV)
@@ -173,101 +189,166 @@ def _pool_init(episode_fn: str) -> None:
         torch.set_num_threads(1)
 
 
-def _pool_task(spec_dict: dict, episode_fn: str) -> dict:
-    return execute_episode(EpisodeSpec.from_dict(spec_dict), episode_fn)
-
-
-def _new_pool(workers: int, episode_fn: str) -> cf.ProcessPoolExecutor:
-    # spawn, not fork: pybullet and torch misbehave when forked from a process with threads.
-    return cf.ProcessPoolExecutor(max_workers=workers, mp_context=multiprocessing.get_context("spawn"),
-                                  initializer=_pool_init, initargs=(episode_fn,))
-
-
-def _kill_pool(pool: cf.ProcessPoolExecutor) -> None:
-    """Stop a pool now: cancel queued work and terminate its worker processes."""
-    procs = list((getattr(pool, "_processes", None) or {}).values())
-    for p in procs:
-        if p.is_alive():
-            p.terminate()
-    pool.shutdown(wait=False, cancel_futures=True)
-    for p in procs:
-        p.join(timeout=5)
-
-
-def _pool_works(pool: cf.ProcessPoolExecutor, timeout_s: float = 300.0) -> bool:
-    """Whether a (fresh) pool can run a trivial task at all."""
+def _worker_main(conn, episode_fn: str) -> None:
+    """A pool worker: announce itself, then run the episodes the parent sends until told to stop
+    (``None``) or until the parent is gone (the pipe closes)."""
+    _pool_init(episode_fn)
     try:
-        pool.submit(os.getpid).result(timeout=timeout_s)
+        conn.send(("ready", os.getpid()))
+        while True:
+            try:
+                msg = conn.recv()
+            except (EOFError, OSError):
+                return
+            if msg is None:
+                return
+            try:
+                out = ("done", execute_episode(EpisodeSpec.from_dict(msg), episode_fn))
+            except ConfigError as e:
+                out = ("config", str(e))
+            except Exception as e:  # noqa: BLE001 - reported to the parent as this episode's error
+                out = ("fatal", f"{type(e).__name__}: {e}".strip())
+            conn.send(out)
+    except (BrokenPipeError, EOFError, OSError):
+        return
+
+
+class _Worker:
+    """One spawned worker process and its pipe; runs one episode at a time."""
+
+    def __init__(self, ctx, episode_fn: str):
+        self.conn, child = ctx.Pipe(duplex=True)
+        # spawn, not fork: pybullet and torch misbehave when forked from a process with threads.
+        self.proc = ctx.Process(target=_worker_main, args=(child, episode_fn), daemon=True,
+                                name="affordgrasp-bench-worker")
+        self.proc.start()
+        child.close()
+        self.spawned = time.monotonic()
+        self.ready = False
+        self.spec: EpisodeSpec | None = None
+        self.attempt = 0
+        self.started = 0.0
+
+    def assign(self, spec: EpisodeSpec, attempt: int) -> bool:
+        try:
+            self.conn.send(spec.to_dict())
+        except OSError:  # died since the last look; its death is handled with the others
+            return False
+        self.spec, self.attempt, self.started = spec, attempt, time.monotonic()
         return True
-    except (cf.process.BrokenProcessPool, cf.TimeoutError):
-        return False
+
+    def stop(self, grace_s: float = 0.0) -> None:
+        """End the process: ask (``grace_s`` > 0), then terminate, then kill; never hangs."""
+        if grace_s > 0 and self.proc.is_alive():
+            with contextlib.suppress(OSError):
+                self.conn.send(None)
+            self.proc.join(grace_s)
+        if self.proc.is_alive():
+            self.proc.terminate()
+            self.proc.join(2.0)
+        if self.proc.is_alive():
+            self.proc.kill()
+            self.proc.join(2.0)
+        self.conn.close()
 
 
-def run_pool(specs: Sequence[EpisodeSpec], episode_fn: str, workers: int) -> Iterator[Result]:
-    """Episodes in a pool of ``workers`` spawned processes, yielded as they finish.
+def run_pool(specs: Sequence[EpisodeSpec], episode_fn: str, workers: int,
+             episode_timeout_s: float | None = None) -> Iterator[Result]:
+    """Episodes in ``workers`` spawned processes, one episode per process at a time, yielded
+    as they finish.
 
-    If a worker process dies (segfault, OOM kill), the pool is rebuilt; the episodes that
-    were in flight are re-run one at a time, and the one that kills its worker again is
-    recorded as an error.
+    - An episode still running ``episode_timeout_s`` seconds after it was handed to its worker
+      is stopped by killing that worker, recorded with ``failure: "timeout"``, and the worker is
+      replaced; the run goes on.
+    - A worker process that dies (segfault, OOM kill, SIGKILL) is replaced and its episode run
+      once more on a fresh worker; if that dies too, the episode is recorded as an error.
+    - Workers that die before they can start at all stop the run (RuntimeError).
+
+    No wait lasts longer than a few seconds, so deadlines are checked however the workers behave.
     """
-    queue = collections.deque(specs)
-    suspects: collections.deque[EpisodeSpec] = collections.deque()
-    pool = _new_pool(workers, episode_fn)
-    inflight: dict[cf.Future, EpisodeSpec] = {}
-    isolating = False
+    ctx = multiprocessing.get_context("spawn")
+    queue: collections.deque[tuple[EpisodeSpec, int]] = collections.deque((s, 1) for s in specs)
+    pool: list[_Worker] = []
+    start_failures = 0
+
+    def busy() -> list[_Worker]:
+        return [w for w in pool if w.spec is not None]
+
     try:
-        while queue or suspects or inflight:
-            # submit: normally up to `workers` at once; while isolating a crash, one suspect alone
-            if suspects and not isolating and not inflight:
-                isolating = True
-            source, limit = (suspects, 1) if isolating else (queue, workers)
-            while source and len(inflight) < limit:
-                s = source.popleft()
+        while queue or busy():
+            while len(pool) < min(workers, len(queue) + len(busy())):
+                pool.append(_Worker(ctx, episode_fn))
+            for w in pool:
+                if w.ready and w.spec is None and queue:
+                    spec, attempt = queue.popleft()
+                    if not w.assign(spec, attempt):
+                        queue.appendleft((spec, attempt))
+            now = time.monotonic()
+            deadlines = [now + _POLL_S]
+            for w in pool:
+                if w.spec is not None and episode_timeout_s:
+                    deadlines.append(w.started + episode_timeout_s)
+                elif not w.ready:
+                    deadlines.append(w.spawned + WORKER_START_TIMEOUT_S)
+            multiprocessing.connection.wait([w.conn for w in pool] + [w.proc.sentinel for w in pool],
+                                            timeout=max(0.0, min(deadlines) - now))
+            finished: list[tuple[_Worker, str]] = []  # (worker, why) to remove
+            for w in pool:
                 try:
-                    inflight[pool.submit(_pool_task, s.to_dict(), episode_fn)] = s
-                except cf.process.BrokenProcessPool:  # broke since the last wait
-                    source.appendleft(s)
-                    if not inflight:
-                        pool.shutdown(wait=False, cancel_futures=True)
-                        pool = _new_pool(workers, episode_fn)
-                        continue
-                    break  # the in-flight futures report the break below
-            if not inflight:
-                isolating = False
-                continue
-            done, _ = cf.wait(list(inflight), return_when=cf.FIRST_COMPLETED)
-            broken = False
-            for fut in done:
-                spec = inflight.pop(fut)
-                try:
-                    rec = fut.result()
-                except cf.process.BrokenProcessPool:
-                    broken = True
-                    if isolating:
-                        pool.shutdown(wait=False, cancel_futures=True)
-                        pool = _new_pool(workers, episode_fn)
-                        if not _pool_works(pool):  # not this episode: workers cannot start at all
-                            raise RuntimeError("benchmark worker processes die at start (see their "
-                                               "output above); no episode was recorded for this") from None
-                        yield spec, _finish(spec, error_record(
-                            spec, "the worker process running this episode died (crash or kill)"), 0.0)
-                    else:
-                        suspects.append(spec)
+                    while w.conn.poll():
+                        kind, payload = w.conn.recv()
+                        if kind == "ready":
+                            w.ready = True
+                            start_failures = 0
+                        elif kind == "config":
+                            raise ConfigError(payload)
+                        else:
+                            spec, w.spec = w.spec, None
+                            if spec is None:
+                                continue
+                            if kind == "done":
+                                yield spec, payload
+                            else:
+                                yield spec, _finish(spec, error_record(spec, payload), 0.0)
+                except (EOFError, OSError):
+                    pass  # a pipe closed by a dying worker; handled below
+                now = time.monotonic()
+                if not w.proc.is_alive():
+                    finished.append((w, "died"))
+                elif w.spec is not None and episode_timeout_s and now - w.started >= episode_timeout_s:
+                    finished.append((w, "timeout"))
+                elif not w.ready and now - w.spawned >= WORKER_START_TIMEOUT_S:
+                    finished.append((w, "no start"))
+            for w, why in finished:
+                pool.remove(w)
+                w.stop()
+                spec, attempt, pid = w.spec, w.attempt, w.proc.pid
+                if not w.ready:
+                    start_failures += 1
+                    if start_failures >= max(3, workers + 1):
+                        raise RuntimeError("benchmark worker processes die at start (see their output "
+                                           "above); no episode was recorded for this")
+                if spec is None:
                     continue
-                yield spec, rec
-            if broken and not isolating:
-                for fut, spec in list(inflight.items()):  # their futures fail too: re-run them
-                    suspects.append(spec)
-                inflight.clear()
-                pool.shutdown(wait=False, cancel_futures=True)
-                pool = _new_pool(workers, episode_fn)
-            if isolating and not suspects and not inflight:
-                isolating = False
+                if why == "timeout":
+                    rec = _finish(spec, timeout_record(spec, episode_timeout_s), (now - w.started) * 1e3)
+                    rec["worker"]["pid"] = pid
+                    yield spec, rec
+                elif attempt < CRASH_ATTEMPTS:
+                    queue.appendleft((spec, attempt + 1))
+                else:
+                    rec = _finish(spec, error_record(
+                        spec, f"the worker process running this episode died (crash or kill; exit code "
+                              f"{w.proc.exitcode}), {attempt} times"), 0.0)
+                    rec["worker"]["pid"] = pid
+                    yield spec, rec
     except BaseException:
-        _kill_pool(pool)
+        for w in pool:
+            w.stop()
         raise
     else:
-        pool.shutdown(wait=True)
+        for w in pool:
+            w.stop(grace_s=5.0)
 
 
 # ----------------------------------------------------------------------------- ray
@@ -284,8 +365,12 @@ def _ray_task(spec_dict: dict, episode_fn: str, sys_path: list[str]) -> dict:
 
 
 def run_ray(specs: Sequence[EpisodeSpec], episode_fn: str, workers: int,
-            address: str | None = None) -> Iterator[Result]:
+            address: str | None = None, episode_timeout_s: float | None = None) -> Iterator[Result]:
     """Each episode a Ray task (``num_cpus=1``), results streamed back with ``ray.wait``.
+
+    A task whose worker dies is rerun once by Ray (``max_retries=1``), then recorded as an
+    error; a task still unfinished ``episode_timeout_s`` seconds after its submission is
+    cancelled (its worker killed) and recorded with ``failure: "timeout"``.
 
     Without ``address`` a private local Ray with ``num_cpus=workers`` is started (never an
     existing local cluster) and shut down at the end; with ``address`` the run joins that
@@ -305,20 +390,36 @@ def run_ray(specs: Sequence[EpisodeSpec], episode_fn: str, workers: int,
         except (ConnectionError, RuntimeError, ValueError) as e:
             raise InputError(f"cannot start or reach Ray{f' at {address}' if address else ''}: {e}") from None
         started = True
-    remote = ray.remote(num_cpus=1, max_retries=0)(_ray_task)
+    remote = ray.remote(num_cpus=1, max_retries=CRASH_ATTEMPTS - 1)(_ray_task)  # retries worker deaths only
     # a local Ray's workers run here and can import what the driver imports (e.g. a test helper);
     # a cluster's nodes need the package and episode function installed
     sys_path = [] if address else [p for p in sys.path if p and os.path.isdir(p)]
     queue = collections.deque(specs)
     inflight: dict[Any, EpisodeSpec] = {}
+    submitted: dict[Any, float] = {}
     try:
         while queue or inflight:
             while queue and len(inflight) < workers:
                 s = queue.popleft()
-                inflight[remote.remote(s.to_dict(), episode_fn, sys_path)] = s
-            ready, _ = ray.wait(list(inflight), num_returns=1)
+                ref = remote.remote(s.to_dict(), episode_fn, sys_path)
+                inflight[ref], submitted[ref] = s, time.monotonic()
+            now = time.monotonic()
+            wait_s = _POLL_S
+            if episode_timeout_s:
+                wait_s = min(wait_s, max(0.0, min(submitted.values()) + episode_timeout_s - now))
+            ready, _ = ray.wait(list(inflight), num_returns=1, timeout=wait_s)
+            if episode_timeout_s:
+                now = time.monotonic()
+                for ref in [r for r in inflight if r not in ready
+                            and now - submitted[r] >= episode_timeout_s]:
+                    spec = inflight.pop(ref)
+                    submitted.pop(ref)
+                    with contextlib.suppress(Exception):  # best effort: the record says timeout anyway
+                        ray.cancel(ref, force=True)
+                    yield spec, _finish(spec, timeout_record(spec, episode_timeout_s), episode_timeout_s * 1e3)
             for ref in ready:
                 spec = inflight.pop(ref)
+                submitted.pop(ref)
                 try:
                     rec = ray.get(ref)
                 except ray.exceptions.RayError as e:  # worker died, task error outside the wrapper, ...
@@ -339,14 +440,22 @@ def run_ray(specs: Sequence[EpisodeSpec], episode_fn: str, workers: int,
 
 
 def run_specs(specs: Sequence[EpisodeSpec], episode_fn: str = DEFAULT_EPISODE_FN, workers: int = 1,
-              executor: str = "local", ray_address: str | None = None) -> Iterator[Result]:
-    """Dispatch to :func:`run_inprocess`, :func:`run_pool` or :func:`run_ray`."""
+              executor: str = "local", ray_address: str | None = None,
+              episode_timeout_s: float | None = None) -> Iterator[Result]:
+    """Dispatch to :func:`run_inprocess`, :func:`run_pool` or :func:`run_ray`.
+
+    ``episode_timeout_s`` (seconds, None = no limit) bounds each episode; a hung episode can
+    only be stopped by ending its process, so with a limit ``workers=1`` runs in one worker
+    process instead of in this one.
+    """
+    if episode_timeout_s is not None and (isinstance(episode_timeout_s, bool) or not episode_timeout_s > 0):
+        raise InputError(f"the episode time limit must be a positive number of seconds, got {episode_timeout_s!r}")
     if executor == "ray":
-        return run_ray(specs, episode_fn, workers, ray_address)
+        return run_ray(specs, episode_fn, workers, ray_address, episode_timeout_s)
     if executor != "local":
         raise ConfigError(f"unknown executor {executor!r}; choose 'local' or 'ray'")
     if ray_address:
         raise InputError("a Ray address needs --executor ray")
-    if workers == 1:
+    if workers == 1 and episode_timeout_s is None:
         return run_inprocess(specs, episode_fn)
-    return run_pool(specs, episode_fn, workers)
+    return run_pool(specs, episode_fn, workers, episode_timeout_s)

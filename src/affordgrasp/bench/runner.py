@@ -143,6 +143,7 @@ def run_benchmark(
     ray_address: str | None = None,
     progress: bool = True,
     meta: Mapping[str, Any] | None = None,
+    episode_timeout_s: float | None = None,
 ) -> dict:
     """Run the episodes of ``specs`` and write the benchmark outputs into ``out_dir``.
 
@@ -159,6 +160,9 @@ def run_benchmark(
         ray_address: an existing Ray cluster to join (default: start a private local Ray).
         progress: show a progress bar on stderr (only when stderr is a terminal).
         meta: provenance to store in ``summary.json["meta"]`` (e.g. ``{"command": "..."}``).
+        episode_timeout_s: time limit per episode (seconds; None = none). An episode past it is
+            stopped and recorded with ``failure: "timeout"``; with a limit, ``workers=1`` runs in
+            one worker process (see :func:`~affordgrasp.bench.executors.run_specs`).
 
     Returns:
         The summary (see :func:`~affordgrasp.bench.report.summarise`), computed from the whole
@@ -185,6 +189,10 @@ def run_benchmark(
         raise InputError(f"workers must be an integer >= 1, got {workers!r}")
     if executor not in ("local", "ray"):
         raise ConfigError(f"unknown executor {executor!r}; choose 'local' or 'ray'")
+    if episode_timeout_s is not None and (isinstance(episode_timeout_s, bool)
+                                          or not isinstance(episode_timeout_s, (int, float))
+                                          or not episode_timeout_s > 0):
+        raise InputError(f"episode_timeout_s must be a positive number of seconds, got {episode_timeout_s!r}")
     resolve_episode_fn(episode_fn)  # fail fast, here, on a bad import path
 
     out = Path(out_dir)
@@ -215,15 +223,15 @@ def run_benchmark(
         try:
             if n_done:
                 bar.set_postfix_str(f"GSR {n_succ / n_done:.2f}")
-            results = run_specs(pending, episode_fn, workers, executor, ray_address)
+            results = run_specs(pending, episode_fn, workers, executor, ray_address, episode_timeout_s)
             try:
                 for _spec, rec in results:
                     log.append(rec)
                     n_done += 1
                     n_succ += bool(rec.get("success"))
                     bar.update(1)
-                    bar.set_postfix_str(f"GSR {n_succ / n_done:.2f}"
-                                        + (" (last: error)" if rec.get("failure") == "error" else ""))
+                    bar.set_postfix_str(f"GSR {n_succ / n_done:.2f}" + (
+                        f" (last: {rec['failure']})" if rec.get("failure") in ("error", "timeout") else ""))
             finally:
                 close = getattr(results, "close", None)
                 if close is not None:  # stops workers on an interrupt
@@ -239,6 +247,7 @@ def run_benchmark(
         "executor": executor,
         "workers": workers,
         "episode_fn": episode_fn,
+        "episode_timeout_s": episode_timeout_s,
         "resumed": bool(resume and len(pending) < len(specs)),
         "episodes_run": len(pending),
         "finished_at": datetime.now(timezone.utc).isoformat(timespec="seconds"),

@@ -37,6 +37,9 @@ def add_arguments(p) -> None:
     p.add_argument("--executor", default="local", choices=["local", "ray"],
                    help="local process pool, or Ray tasks (extra [ray])")
     p.add_argument("--ray-address", default=None, help="existing Ray cluster to join (default: a local Ray)")
+    p.add_argument("--episode-timeout", type=float, default=600.0, metavar="SECONDS",
+                   help="time limit per episode in seconds (0 = none): an episode past it is "
+                        "stopped and recorded with failure 'timeout', and the run goes on")
     p.add_argument("--resume", action="store_true", help="skip episodes already in OUT/episodes.jsonl")
     p.add_argument("--quick", action="store_true", help="a small fixed subset fit for CI (ignores the grid flags)")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
@@ -53,6 +56,8 @@ def run(args) -> int:
         backends["selector"] = args.selector
     if args.workers < 1:
         raise InputError("--workers must be at least 1")
+    if not args.episode_timeout >= 0:  # also refuses NaN
+        raise InputError("--episode-timeout must be >= 0 seconds (0 = no limit)")
     if args.quick:
         specs = quick_specs(backends)
     else:
@@ -64,7 +69,8 @@ def run(args) -> int:
     command = "affordgrasp " + " ".join(argv) if argv[:1] == ["bench"] else "affordgrasp bench (called from Python)"
     meta = {"command": command, "workers": args.workers, "executor": args.executor}
     summary = run_benchmark(specs, args.out, workers=args.workers, executor=args.executor, resume=args.resume,
-                            ray_address=args.ray_address, progress=not args.no_progress, meta=meta)
+                            ray_address=args.ray_address, progress=not args.no_progress, meta=meta,
+                            episode_timeout_s=args.episode_timeout or None)
     wall = time.perf_counter() - t0
     print(f"{len(specs)} episodes in {wall:.0f} s -> {args.out}/report.md, summary.json, gsr.png, episodes.jsonl")
     for m, by_setting in (summary.get("results") or {}).items():
