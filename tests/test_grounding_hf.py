@@ -92,8 +92,8 @@ def _grounding_dino():
         image_processor=GroundingDinoImageProcessor(size={"shortest_edge": 64, "longest_edge": 96}),
         tokenizer=tok)
     cfg = GroundingDinoConfig(
-        backbone_config={"model_type": "swin", "image_size": 64, "patch_size": 4, "embed_dim": 8, "depths": [1, 1, 1, 1],
-                             "num_heads": [1, 1, 1, 1], "window_size": 2, "out_indices": [2, 3, 4]},
+        backbone_config={"model_type": "swin", "image_size": 64, "patch_size": 4, "embed_dim": 8,
+                         "depths": [1, 1, 1, 1], "num_heads": [1, 1, 1, 1], "window_size": 2, "out_indices": [2, 3, 4]},
         text_config={"model_type": "bert", "vocab_size": len(words), "hidden_size": 32, "num_hidden_layers": 1,
                          "num_attention_heads": 2, "intermediate_size": 64, "max_position_embeddings": 32},
         d_model=32, encoder_layers=1, decoder_layers=2, encoder_ffn_dim=64, decoder_ffn_dim=64,

@@ -3,8 +3,7 @@ import pybullet as p
 import pytest
 
 from affordgrasp.errors import InputError
-from affordgrasp.sim.objects import CATEGORIES, DISTRACTORS, SIM_CATEGORIES, build_object, canonical_category, \
-    generate
+from affordgrasp.sim.objects import CATEGORIES, DISTRACTORS, SIM_CATEGORIES, build_object, canonical_category, generate
 
 EXPECTED = {
     "cup": (("body", "handle"), "handle"), "mug": (("body", "handle"), "handle"),

@@ -5,9 +5,19 @@ import pybullet as p
 import pytest
 
 from affordgrasp.errors import InputError
-from affordgrasp.types import (GRIPPER_DEPTH_M, CameraIntrinsics, Grasps, Observation, depth_to_points_cam,
-                               grasp_pose_from_center, invert_transform, load_camera_json, pose_to_transform,
-                               transform_points, transform_to_pose)
+from affordgrasp.types import (
+    GRIPPER_DEPTH_M,
+    CameraIntrinsics,
+    Grasps,
+    Observation,
+    depth_to_points_cam,
+    grasp_pose_from_center,
+    invert_transform,
+    load_camera_json,
+    pose_to_transform,
+    transform_points,
+    transform_to_pose,
+)
 
 
 def _rand_pose(rng):

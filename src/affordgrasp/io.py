@@ -10,7 +10,7 @@ import numpy as np
 from PIL import Image, UnidentifiedImageError
 
 from .errors import InputError
-from .types import CameraIntrinsics, Observation, depth_to_points_cam, load_camera_json
+from .types import Observation, depth_to_points_cam, load_camera_json
 
 
 def open_image(path: str | Path, what: str = "image") -> Image.Image:

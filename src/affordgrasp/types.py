@@ -22,7 +22,7 @@ Frames and units (written once, here):
 from __future__ import annotations
 
 import json
-from dataclasses import dataclass, field, asdict
+from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import Any
 
@@ -102,18 +102,6 @@ def transform_to_pose(T: np.ndarray) -> tuple[list[float], list[float]]:
     """PyBullet (position, quat_xyzw) lists from a 4x4 transform."""
     T = np.asarray(T, dtype=float)
     return T[:3, 3].tolist(), matrix_to_quat_xyzw(T[:3, :3]).tolist()
-
-
-def look_at_rotation(forward: np.ndarray, up_hint: np.ndarray = np.array([0.0, 0.0, 1.0])) -> np.ndarray:
-    """Rotation whose +z is ``forward`` and whose +x is orthogonal to ``up_hint``."""
-    z = np.asarray(forward, dtype=float)
-    z = z / np.linalg.norm(z)
-    x = np.cross(up_hint, z)
-    if np.linalg.norm(x) < 1e-6:
-        x = np.cross(np.array([1.0, 0.0, 0.0]), z)
-    x /= np.linalg.norm(x)
-    y = np.cross(z, x)
-    return np.stack([x, y, z], axis=1)
 
 
 # --------------------------------------------------------------------------
@@ -346,7 +334,7 @@ class Grasps:
         self.contacts = np.asarray(self.contacts, dtype=float).reshape(n, 2, 3)
 
     @classmethod
-    def empty(cls, frame: str = "camera", reason: str = "") -> "Grasps":
+    def empty(cls, frame: str = "camera", reason: str = "") -> Grasps:
         g = cls(np.zeros((0, 4, 4)), np.zeros(0), np.zeros(0), np.zeros((0, 2, 3)), frame)
         if reason:
             g.info["reason"] = reason
@@ -368,12 +356,12 @@ class Grasps:
     def closing(self) -> np.ndarray:
         return self.poses[:, :3, 0]
 
-    def index(self, idx) -> "Grasps":
+    def index(self, idx) -> Grasps:
         idx = np.asarray(idx)
         return Grasps(self.poses[idx], self.width_m[idx], self.score[idx], self.contacts[idx],
                       self.frame, dict(self.info))
 
-    def transformed(self, T_new_old: np.ndarray, frame: str) -> "Grasps":
+    def transformed(self, T_new_old: np.ndarray, frame: str) -> Grasps:
         """The same grasps expressed in another frame."""
         T = np.asarray(T_new_old, dtype=float)
         poses = np.einsum("ij,njk->nik", T, self.poses)
@@ -383,7 +371,7 @@ class Grasps:
         return Grasps(poses, self.width_m, self.score, c, frame, dict(self.info))
 
     @staticmethod
-    def concat(items: list["Grasps"]) -> "Grasps":
+    def concat(items: list[Grasps]) -> Grasps:
         items = [g for g in items if len(g)]
         if not items:
             return Grasps.empty()

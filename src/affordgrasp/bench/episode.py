@@ -85,7 +85,7 @@ def run_episode(spec) -> dict[str, Any]:
         target = scene.target
         visible = sorted({render.labels[i] for i in np.unique(render.instance_mask) if i in render.labels})
         record["candidates"] = visible
-        reasoner = grounder = None
+        reasoner = None
         if cfg.use_reasoner and cfg.reasoner == "oracle":
             from ..reasoning.oracle import OracleReasoner
 
@@ -94,7 +94,8 @@ def run_episode(spec) -> dict[str, Any]:
         if cfg.use_reasoner and cfg.grounder == "oracle":
             grounding_context = {"instance_mask": render.instance_mask, "part_masks": render.part_masks,
                                  "labels": render.labels, "target_instance": target.instance_id}
-        # IK for the grasp and the pre-grasp, arm clear of the table and of the observed cloud: what a motion planner would check
+        # IK for the grasp and the pre-grasp, arm clear of the table and of the observed cloud:
+        # what a motion planner would check
         reachable = make_reachable(scene, obs.T_world_camera, observation=obs)
 
         try:
@@ -137,7 +138,7 @@ def run_episode(spec) -> dict[str, Any]:
         record["failure"] = "error"
         record["error"] = str(e)
         return record
-    except Exception as e:  # a bug must not lose the benchmark: recorded, with its traceback tail
+    except Exception as e:  # noqa: BLE001 - a bug must not lose the benchmark: recorded, with its traceback tail
         record["failure"] = "error"
         record["error"] = f"{type(e).__name__}: {e}"
         record["traceback"] = traceback.format_exc()[-2000:]

@@ -11,7 +11,8 @@ from ..types import Affordance, Grounding, Observation
 class Grounder(Protocol):
     name: str
 
-    def ground(self, observation: Observation, affordance: Affordance, context: dict[str, Any] | None = None) -> Grounding:
+    def ground(self, observation: Observation, affordance: Affordance,
+               context: dict[str, Any] | None = None) -> Grounding:
         """Find ``affordance.object`` and its ``affordance.part`` in the image.
 
         ``context`` carries backend-specific inputs (the simulator's

@@ -14,14 +14,13 @@ centred on the origin in x and y. Lengths in metres, masses in kilograms.
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
 from dataclasses import dataclass, field
-from typing import Callable
 
 import numpy as np
 import pybullet as p
 
 from ..errors import InputError
-
 
 # --------------------------------------------------------------------------
 # categories

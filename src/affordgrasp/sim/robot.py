@@ -14,8 +14,7 @@ import numpy as np
 import pybullet as p
 import pybullet_data
 
-from ..types import GRIPPER_DEPTH_M, GRIPPER_MAX_WIDTH_M, invert_transform, pose_to_transform, \
-    transform_to_pose
+from ..types import GRIPPER_DEPTH_M, GRIPPER_MAX_WIDTH_M, invert_transform, pose_to_transform, transform_to_pose
 
 ARM_JOINTS = (0, 1, 2, 3, 4, 5, 6)
 FINGER_JOINTS = (9, 10)

@@ -23,8 +23,7 @@ import pybullet as p
 from ..errors import InputError
 from ..types import Observation, save_camera_json
 from .camera import SimRender
-from .objects import CATEGORIES, DISTRACTORS, ObjectGeom, SceneObject, canonical_category, generate, spawn, \
-    spec_of
+from .objects import CATEGORIES, DISTRACTORS, ObjectGeom, SceneObject, canonical_category, generate, spawn, spec_of
 from .world import World, WorldConfig
 
 SETTINGS = ("single", "clutter")
@@ -89,7 +88,7 @@ class Scene:
     def close(self) -> None:
         self.world.close()
 
-    def __enter__(self) -> "Scene":
+    def __enter__(self) -> Scene:
         return self
 
     def __exit__(self, *exc) -> None:
@@ -214,8 +213,6 @@ def settle(world: World, bodies: list[int], max_steps: int | None = None, check_
     """
     cfg = world.config
     max_steps = int(cfg.settle_max_steps if max_steps is None else max_steps)
-    steps = 0
-    calm = 0
     p.setPhysicsEngineParameter(numSolverIterations=int(cfg.settle_solver_iterations), physicsClientId=world.client)
     try:
         return _settle_loop(world, bodies, max_steps, check_every, min_steps)
@@ -290,7 +287,7 @@ def _populate(world: World, setting: str, target_cat: str, seed: int, rng: np.ra
     tgeom = generate(target_cat, rng)
     spec = CATEGORIES[target_cat]
     placed: list[tuple[_Footprint, int, ObjectGeom, str]] = []
-    for attempt in range(200):
+    for _attempt in range(200):
         if setting == "single":
             xy = np.array([rng.uniform(x0, x1), rng.uniform(y0, y1)])
         else:
@@ -321,7 +318,7 @@ def _populate(world: World, setting: str, target_cat: str, seed: int, rng: np.ra
                 break
             geom = generate(cat, rng)
             ok = False
-            for attempt in range(60):
+            for _attempt in range(60):
                 xy = np.array([rng.uniform(x0, x1), rng.uniform(y0, y1)])
                 yaw = float(rng.uniform(-math.pi, math.pi))
                 fp = _footprint(geom, xy, yaw)
@@ -421,6 +418,6 @@ def write_scene(scene: Scene, render: SceneRender, out_dir) -> None:
     files = {}
     for (iid, name), m in sorted(render.part_masks.items()):
         rel = f"masks/{iid:02d}_{name.replace(' ', '_')}.png"
-        Image.fromarray((m.astype(np.uint8) * 255)).save(out / rel)
+        Image.fromarray(m.astype(np.uint8) * 255).save(out / rel)
         files[(iid, name)] = rel
     (out / "scene.json").write_text(json.dumps(scene_dict(scene, render, files), indent=2))

@@ -144,7 +144,7 @@ class World:
                 pass
             self._closed = True
 
-    def __enter__(self) -> "World":
+    def __enter__(self) -> World:
         return self
 
     def __exit__(self, *exc) -> None:
@@ -153,5 +153,5 @@ class World:
     def __del__(self):  # pragma: no cover - best effort
         try:
             self.close()
-        except Exception:
+        except Exception:  # noqa: BLE001 - a finaliser must never raise (the interpreter may be shutting down)
             pass
