@@ -10,7 +10,7 @@ from affordgrasp import registry
 from affordgrasp.errors import ConfigError, InputError
 from affordgrasp.reasoning.kb import load_instructions, load_knowledge_base, normalise_label
 
-# The object library of the benchmark protocol (PROTOCOL.md; sim/objects.py uses the same names).
+# The object library of the benchmark protocol (docs/PROTOCOL.md; sim/objects.py uses the same names).
 PARTS = {
     "cup": (["body", "handle"], "handle"), "mug": (["body", "handle"], "handle"),
     "spoon": (["bowl", "handle"], "handle"), "hammer": (["head", "handle"], "handle"),

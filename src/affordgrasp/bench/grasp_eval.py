@@ -7,7 +7,7 @@ Per episode: build the seeded scene, render once, take the TRUE target's
 task-part mask (oracle grounding, no reasoning), generate grasps on the part
 cloud (the whole scene cloud for collisions), select, transform to the world
 with ``observation.T_world_camera``, execute on the simulated Panda and judge
-by physics (PROTOCOL.md). Prints the per-category success table and the
+by physics (docs/PROTOCOL.md). Prints the per-category success table and the
 failure reasons; ``--jsonl FILE`` also writes one line per episode.
 """
 

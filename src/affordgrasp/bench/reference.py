@@ -1,4 +1,4 @@
-"""The AffordGrasp paper's reported simulation results (PROTOCOL.md, Tables I-III), as data.
+"""The AffordGrasp paper's reported simulation results (its Tables I-III; docs/PROTOCOL.md section 9), as data.
 
 These numbers are printed beside measured ones in every report, always in rows labelled
 "reported in the paper", never mixed with what a run measured.

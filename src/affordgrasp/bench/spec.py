@@ -1,7 +1,7 @@
 """Benchmark episodes described as data.
 
 An :class:`EpisodeSpec` names one episode of the simulation benchmark (see
-PROTOCOL.md): which method runs, in which setting, on which target category,
+docs/PROTOCOL.md): which method runs, in which setting, on which target category,
 with which scene seed, and the backends and options it uses. It is
 JSON-serialisable, so a run can be rebuilt from ``episodes.jsonl`` alone, and
 ``spec.key()`` identifies the episode for ``--resume``.
@@ -20,7 +20,7 @@ from typing import Any
 
 from ..errors import ConfigError, InputError
 
-#: Methods compared in one run, in report order (PROTOCOL.md "Methods compared").
+#: Methods compared in one run, in report order (docs/PROTOCOL.md section 5).
 METHODS: tuple[str, ...] = ("graspnet", "thinkgrasp", "affordgrasp", "ours")
 #: Scene settings, in report order.
 SETTINGS: tuple[str, ...] = ("single", "clutter")
@@ -28,7 +28,7 @@ SETTINGS: tuple[str, ...] = ("single", "clutter")
 PAPER_OBJECTS: tuple[str, ...] = ("cup", "spoon", "hammer", "bowl", "screwdriver", "scissors", "wine glass")
 #: Stages whose backend an episode names; ``selector`` is optional (the method picks its own).
 BACKEND_STAGES: tuple[str, ...] = ("reasoner", "grounder", "grasp", "selector")
-#: Offline default backends (DESIGN.md): knowledge-base reasoner, oracle grounding, antipodal grasps.
+#: Offline default backends (docs/PROTOCOL.md section 7): knowledge-base reasoner, oracle grounding, antipodal grasps.
 DEFAULT_BACKENDS: dict[str, str] = {"reasoner": "knowledge", "grounder": "oracle", "grasp": "antipodal"}
 #: Runs per (method, setting, object) in the paper's protocol.
 DEFAULT_RUNS = 50

@@ -1,4 +1,4 @@
-"""``affordgrasp bench``: the simulation benchmark of PROTOCOL.md."""
+"""``affordgrasp bench``: the simulation benchmark of docs/PROTOCOL.md."""
 
 from __future__ import annotations
 
@@ -10,7 +10,7 @@ from ._common import split_list
 
 HELP = "run the simulation benchmark (methods x settings x objects x seeds) and write its report"
 DESCRIPTION = (
-    "Run the PyBullet benchmark of PROTOCOL.md: every method on the same seeded scenes. Appends one JSON "
+    "Run the PyBullet benchmark of docs/PROTOCOL.md: every method on the same seeded scenes. Appends one JSON "
     "line per finished episode to OUT/episodes.jsonl as it goes (a killed run loses nothing; --resume skips "
     "what is done), then writes OUT/summary.json (GSR per method x setting x object, failure reasons, stage "
     "timings p50/p95 in ms), OUT/report.md (tables in the paper's layout, the paper's reported rows beside "

@@ -28,7 +28,7 @@ def add_arguments(p) -> None:
                         "instruction, so the scene holds something that serves it)")
     p.add_argument("--setting", default="clutter", choices=["single", "clutter"], help="scene type")
     p.add_argument("--seed", type=int, default=0, help="scene seed")
-    p.add_argument("--method", default="ours", choices=list(METHODS), help="pipeline preset (PROTOCOL.md)")
+    p.add_argument("--method", default="ours", choices=list(METHODS), help="pipeline preset (docs/PROTOCOL.md)")
     p.add_argument("--grasp", default="antipodal", help="grasp generator backend")
     p.add_argument("--reasoner", default="knowledge", help="reasoner backend (knowledge is offline)")
     p.add_argument("--no-gif", action="store_true", help="skip the execution animation")

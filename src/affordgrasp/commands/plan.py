@@ -33,7 +33,7 @@ def add_arguments(p) -> None:
     p.add_argument("--object-mask", default=None, help="mask image of the object")
     p.add_argument("--part-mask", default=None, help="mask image of the part to grasp")
     p.add_argument("--method", default="ours", choices=[m for m in METHODS if m != "graspnet"],
-                   help="which cloud and selection rule to use (see PROTOCOL.md)")
+                   help="which cloud and selection rule to use (see docs/PROTOCOL.md)")
     add_backend_arguments(p, grounder=None, selector=None)
     p.add_argument("--out", required=True, help="output directory")
 

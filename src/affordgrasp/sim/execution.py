@@ -1,4 +1,4 @@
-"""Execute one grasp on the simulated Panda and judge it (PROTOCOL.md).
+"""Execute one grasp on the simulated Panda and judge it (docs/PROTOCOL.md, section 4).
 
 Sequence: open the hand (to the grasp width plus a margin, or fully), move
 above the pre-grasp (10 cm back along the approach), descend to the

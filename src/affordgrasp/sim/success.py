@@ -1,4 +1,4 @@
-"""Success test of one simulated grasp episode, exactly as PROTOCOL.md says.
+"""Success test of one simulated grasp episode, exactly as docs/PROTOCOL.md (section 6) says.
 
 An episode succeeds when, after the hold phase:
 
