@@ -1,7 +1,7 @@
 """The simulated world: one PyBullet DIRECT client with a table, the Panda and the camera.
 
 Layout (world frame, metres, z up): the table top is at ``table_z``; the robot
-base stands on the table edge at the origin facing +x; the workspace (where
+base stands on the table at ``robot_base_xy`` facing +y; the workspace (where
 objects are placed) is the rectangle ``workspace_xy`` in front of it; the
 camera stands on the far side of the table, off to one side, looking down at
 the workspace centre at ~50 degrees. Library code never touches PyBullet's
