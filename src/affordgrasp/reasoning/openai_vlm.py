@@ -64,29 +64,44 @@ def encode_png_data_url(rgb: np.ndarray) -> str:
     return "data:image/png;base64," + base64.b64encode(buf.getvalue()).decode("ascii")
 
 
+#: Longest reply text parsed (characters); a reply within ``max_tokens`` is far shorter.
+MAX_REPLY_CHARS = 200_000
+#: Positions of '{' tried when looking for a JSON object inside prose.
+_MAX_OBJECT_STARTS = 64
+
+
 def extract_json_object(text: str) -> dict[str, Any] | None:
-    """The first JSON object in ``text`` (bare, inside a code fence or surrounded by prose)."""
+    """The first JSON object in ``text`` (bare, inside a code fence or surrounded by prose);
+    None when there is none (also for JSON nested too deep to parse)."""
     text = text.strip()
     try:
         obj = json.loads(text)
         if isinstance(obj, dict):
             return obj
-    except json.JSONDecodeError:
+    except (json.JSONDecodeError, RecursionError):
         pass
     dec = json.JSONDecoder()
-    for i, ch in enumerate(text):
-        if ch == "{":
-            try:
-                obj, _ = dec.raw_decode(text, i)
-            except json.JSONDecodeError:
-                continue
-            if isinstance(obj, dict):
-                return obj
+    start = text.find("{")
+    for _ in range(_MAX_OBJECT_STARTS):
+        if start < 0:
+            break
+        try:
+            obj, _end = dec.raw_decode(text, start)
+        except (json.JSONDecodeError, RecursionError):
+            obj = None
+        if isinstance(obj, dict):
+            return obj
+        start = text.find("{", start + 1)
     return None
 
 
 def parse_reply(content: str, candidates: Sequence[str] | None) -> Affordance:
-    """Validate a reply's text and build the :class:`Affordance`; raises ``_BadReply``."""
+    """Validate a reply's text and build the :class:`Affordance`; raises ``_BadReply`` (one line)
+    for anything that is not a valid answer, and nothing else."""
+    if not isinstance(content, str):
+        raise _BadReply(f"the reply's content is {type(content).__name__}, not text")
+    if len(content) > MAX_REPLY_CHARS:
+        raise _BadReply(f"the reply is {len(content)} characters long, over the limit of {MAX_REPLY_CHARS}")
     obj = extract_json_object(content)
     if obj is None:
         snippet = " ".join(content.split())[:120]
@@ -229,7 +244,7 @@ class OpenAIReasoner:
             raise _BadReply(f"the model refused: '{_short(refusal)}'")
         content = msg.content
         if isinstance(content, list):  # some servers return content parts
-            content = "".join(p.get("text", "") if isinstance(p, dict) else str(p) for p in content)
+            content = "".join(str(p.get("text") or "") if isinstance(p, dict) else str(p) for p in content)
         if not isinstance(content, str) or not content.strip():
             raise _BadReply("the reply is empty")
         return parse_reply(content, cands)
