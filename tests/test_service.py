@@ -29,7 +29,7 @@ def scene_dir(tmp_path_factory):
 def client():
     from affordgrasp.service import create_app
 
-    with TestClient(create_app(), raise_server_exceptions=False) as c:
+    with TestClient(create_app(workers=1), raise_server_exceptions=False) as c:
         yield c
 
 

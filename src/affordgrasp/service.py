@@ -3,37 +3,338 @@
     POST /v1/plan   multipart form: rgb (image file), depth (.npy metres or 16-bit PNG), camera (camera.json),
                     instruction (text); optional: objects (comma-separated), depth_scale, mask / object_mask /
                     part_mask (image files), method, reasoner, grounder, grasp, selector.
-                    -> 200 the grasp.json document; 4xx {"error": "..."} for bad input or no grasp.
-    GET  /healthz   -> {"status": "ok", "version": ...}
+                    -> 200 the grasp.json document; 4xx {"error": "...", "field": ...} for bad input or no
+                    grasp; 503 + Retry-After when the queue is full; 504 when planning runs past its time.
+    GET  /healthz   -> {"status": "ok", "version": ..., "workers": ..., "in_flight": ..., "queued": ...}
+
+Serving model: the front end (one asyncio process) receives and checks each request (sizes before
+anything is decoded, images decoded in threads), then hands the decoded observation to one of
+``workers`` planner processes, each holding its own pipelines: requests plan in parallel, one per
+worker, never behind a global lock. At most ``workers + max_queue`` requests are admitted at once;
+the next one gets 503 with a Retry-After estimate.
+
+Limits (:class:`ServiceLimits`): request body size, size of each uploaded file, image pixels (checked
+from the file header, so a decompression bomb is refused before decoding), time to receive a request
+body and time to plan. Errors name the field and never a server path. Optional bearer-token auth on
+``/v1/*``. Every request is logged as one JSON line on the ``affordgrasp.access`` logger, with per-stage
+timings.
 """
 
 # No ``from __future__ import annotations`` here: FastAPI resolves the endpoint's annotations at
 # runtime, and UploadFile is imported inside create_app (lazily, as an extra).
+import asyncio
+import concurrent.futures as cf
+import contextlib
+import dataclasses
+import hmac
+import json
+import logging
+import math
+import multiprocessing
+import os
+import signal
+import sys
 import tempfile
-import threading
+import time
+import uuid
+from collections.abc import Callable
 from pathlib import Path
+from typing import Any
 
-from .errors import AffordGraspError, InputError, require
+from .errors import AffordGraspError, ConfigError, require
 
-_LOCK = threading.Lock()
+ACCESS_LOG = logging.getLogger("affordgrasp.access")
+_LOG = logging.getLogger("affordgrasp.service")
+_NPY_MAGIC = b"\x93NUMPY"
+#: Environment of planner worker processes: one math thread each.
+WORKER_ENV = {"OMP_NUM_THREADS": "1", "MKL_NUM_THREADS": "1", "OPENBLAS_NUM_THREADS": "1",
+              "TOKENIZERS_PARALLELISM": "false", "HF_HUB_OFFLINE": "1"}
 
 
-def create_app(default_reasoner: str = "knowledge"):
-    require("fastapi", "serve")
-    require("multipart", "serve", "python-multipart")
-    from fastapi import FastAPI, File, Form, UploadFile
-    from fastapi.responses import JSONResponse
+@dataclasses.dataclass(frozen=True)
+class ServiceLimits:
+    """Limits of the HTTP service. The defaults fit a 1280x720 RGB-D frame (PNG colour ~2.8 MB at
+    worst, float32 ``.npy`` depth 3.7 MB, float64 7.4 MB) with its three masks, with room to spare.
 
-    from . import __version__
-    from .io import load_observation, read_mask
+    Attributes:
+        max_request_bytes: largest request body (bytes); larger -> 413 before it is read.
+        max_file_bytes: largest single uploaded file (bytes) -> 413 naming the field.
+        max_pixels: largest image, width x height (pixels), read from the file header before
+            decoding (2**22 = e.g. 2048 x 2048) -> 400 naming the field.
+        body_timeout_s: time to receive the whole request body (seconds) -> 408.
+        plan_timeout_s: time from admission to the planned answer (seconds) -> 504.
+        max_queue: requests admitted beyond those planning (one per worker); the next -> 503.
+        max_instruction_chars: longest instruction (characters).
+        max_objects: most candidate object labels in ``objects``.
+    """
+
+    max_request_bytes: int = 48 * 2**20
+    max_file_bytes: int = 16 * 2**20
+    max_pixels: int = 2**22
+    body_timeout_s: float = 30.0
+    plan_timeout_s: float = 60.0
+    max_queue: int = 8
+    max_instruction_chars: int = 2000
+    max_objects: int = 64
+
+    def __post_init__(self) -> None:
+        for f in dataclasses.fields(self):
+            v = getattr(self, f.name)
+            if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v):
+                raise ConfigError(f"service limit {f.name} must be a number, got {v!r}")
+            if v < 0 or (v == 0 and f.name != "max_queue"):
+                raise ConfigError(f"service limit {f.name} must be > 0" + (" (or 0 for max_queue)"
+                                  if f.name == "max_queue" else "") + f", got {v!r}")
+
+
+class _Reject(Exception):
+    """A request refused with ``status`` and a one-line message (optionally naming a field)."""
+
+    def __init__(self, status: int, message: str, field: str | None = None, headers: dict | None = None):
+        super().__init__(message)
+        self.status, self.message, self.field, self.headers = status, message, field, headers or {}
+
+    def body(self) -> dict:
+        return {"error": self.message, **({"field": self.field} if self.field else {})}
+
+
+# ----------------------------------------------------------------------------- planner workers
+
+_PIPELINES: dict[tuple, Any] = {}
+
+
+def _worker_init() -> None:
+    os.environ.update(WORKER_ENV)
+    signal.signal(signal.SIGINT, signal.SIG_IGN)  # Ctrl-C stops the server, which stops the workers
+    torch = sys.modules.get("torch")
+    if torch is not None:
+        torch.set_num_threads(1)
+
+
+def plan_in_worker(key: tuple, obs, instruction: str, candidates, ctx: dict) -> dict:
+    """Plan one request in a worker process with that process's pipeline for ``key``
+    (method, reasoner, grounder, grasp, selector). Returns ``{"status", "doc" | "error", "plan_ms"}``."""
     from .pipeline import Pipeline, PipelineConfig
 
-    app = FastAPI(title="affordgrasp", version=__version__,
-                  description="Task-oriented grasp planning: instruction + RGB-D -> 6-DoF grasp "
-                              "(camera frame: OpenCV; gripper: +z approach, +x closing).")
-    pipelines: dict[tuple, Pipeline] = {}
+    t0 = time.perf_counter()
+    try:
+        pipe = _PIPELINES.get(key)
+        if pipe is None:
+            method, reasoner, grounder, grasp, selector = key
+            pipe = _PIPELINES[key] = Pipeline(PipelineConfig.for_method(
+                method, reasoner=reasoner, grounder=grounder, grasp=grasp, selector=selector))
+        result = pipe.plan(obs, instruction, candidates, grounding_context=ctx)
+        doc = result.to_json()
+        out = {"status": 200, "doc": doc} if result.ok else {
+            "status": 422, "error": result.message or "no grasp was found", "doc": doc}
+    except AffordGraspError as e:
+        out = {"status": 400, "error": _one_line(e) or "bad input"}
+    return {**out, "plan_ms": (time.perf_counter() - t0) * 1e3, "pid": os.getpid()}
 
+
+def _one_line(e: BaseException) -> str:
+    text = str(e).strip()
+    return text.splitlines()[0] if text else ""
+
+
+# ----------------------------------------------------------------------------- ASGI guard
+
+class _Guard:
+    """Pure ASGI middleware: auth, body size and time limits (before any parsing), a JSON error for
+    anything unhandled (never a traceback), and one access-log line per request."""
+
+    def __init__(self, app, limits: ServiceLimits, token: str | None):
+        self.app, self.limits, self.token = app, limits, token
+
+    async def _send_json(self, send, status: int, body: dict, headers: dict | None = None) -> None:
+        raw = json.dumps(body).encode()
+        hdrs = [(b"content-type", b"application/json"), (b"content-length", str(len(raw)).encode())]
+        hdrs += [(k.lower().encode(), str(v).encode()) for k, v in (headers or {}).items()]
+        await send({"type": "http.response.start", "status": status, "headers": hdrs})
+        await send({"type": "http.response.body", "body": raw})
+
+    async def __call__(self, scope, receive, send):
+        if scope["type"] != "http":
+            return await self.app(scope, receive, send)
+        t0 = time.perf_counter()
+        scope["affordgrasp_log"] = log = {"stages_ms": {}, "error": None, "field": None}
+        state = {"status": None, "bytes_in": 0, "abort": None, "replied": False}
+        headers = {k.decode("latin-1").lower(): v.decode("latin-1") for k, v in scope.get("headers", [])}
+        request_id = headers.get("x-request-id", "")[:64] or uuid.uuid4().hex[:16]
+        deadline = t0 + self.limits.body_timeout_s
+
+        async def guarded_send(msg):
+            if msg["type"] == "http.response.start":
+                if state["abort"] is not None:  # the app answers a body we cut off: answer ours instead
+                    status, body = state["abort"]
+                    state["status"], state["replied"] = status, True
+                    await self._send_json(send, status, body, {"x-request-id": request_id, "connection": "close"})
+                    return
+                state["status"], state["replied"] = msg["status"], True
+                msg = {**msg, "headers": [*msg.get("headers", []), (b"x-request-id", request_id.encode())]}
+            elif state["abort"] is not None:
+                return
+            await send(msg)
+
+        async def guarded_receive():
+            if state["abort"] is not None:
+                return {"type": "http.disconnect"}
+            try:
+                msg = await asyncio.wait_for(receive(), max(0.0, deadline - time.perf_counter()))
+            except asyncio.TimeoutError:
+                state["abort"] = (408, {"error": f"the request body did not arrive within "
+                                                 f"{self.limits.body_timeout_s:g} s"})
+                return {"type": "http.disconnect"}
+            if msg["type"] == "http.request":
+                state["bytes_in"] += len(msg.get("body", b""))
+                if state["bytes_in"] > self.limits.max_request_bytes:
+                    state["abort"] = (413, self._too_large())
+                    return {"type": "http.disconnect"}
+            elif msg["type"] == "http.disconnect":
+                log["error"] = log["error"] or "client disconnected"
+            return msg
+
+        try:
+            reject = self._precheck(scope["path"], headers)
+            if reject is not None:
+                state["status"], state["replied"] = reject.status, True
+                log["error"] = reject.message
+                await self._send_json(send, reject.status, reject.body(),
+                                      {"x-request-id": request_id, **reject.headers})
+            else:
+                await self.app(scope, guarded_receive, guarded_send)
+                if state["abort"] is not None and not state["replied"]:
+                    status, body = state["abort"]
+                    state["status"], state["replied"] = status, True
+                    await self._send_json(send, status, body, {"x-request-id": request_id, "connection": "close"})
+        except Exception as e:  # noqa: BLE001 - a bug must give a JSON 500 and a log line, not a traceback
+            _LOG.exception("unhandled error in %s %s", scope.get("method"), scope.get("path"))
+            log["error"] = f"internal error: {type(e).__name__}"
+            if not state["replied"]:
+                state["status"], state["replied"] = 500, True
+                with contextlib.suppress(Exception):  # the client may be gone
+                    await self._send_json(send, 500, {"error": "internal server error (logged on the server)"})
+        finally:
+            if state["abort"] is not None:
+                log["error"] = state["abort"][1]["error"]
+            self._log(scope, headers, request_id, state, log, (time.perf_counter() - t0) * 1e3)
+
+    def _too_large(self) -> dict:
+        return {"error": f"the request body is over the limit of {self.limits.max_request_bytes} bytes"}
+
+    def _precheck(self, path: str, headers: dict) -> "_Reject | None":
+        if self.token and path.startswith("/v1/"):
+            auth = headers.get("authorization", "")
+            scheme, _, given = auth.partition(" ")
+            if scheme.lower() != "bearer" or not hmac.compare_digest(given.strip().encode(), self.token.encode()):
+                return _Reject(401, "missing or wrong bearer token (header 'Authorization: Bearer <token>')",
+                               headers={"www-authenticate": "Bearer"})
+        cl = headers.get("content-length")
+        if cl is not None:
+            if not cl.strip().isdigit():
+                return _Reject(400, "bad Content-Length header")
+            if int(cl) > self.limits.max_request_bytes:
+                return _Reject(413, self._too_large()["error"], headers={"connection": "close"})
+        return None
+
+    @staticmethod
+    def _log(scope, headers, request_id, state, log, total_ms) -> None:
+        if not ACCESS_LOG.isEnabledFor(logging.INFO):
+            return
+        client = scope.get("client") or ("", 0)
+        rec = {"ts": round(time.time(), 3), "request_id": request_id, "client": f"{client[0]}:{client[1]}",
+               "method": scope.get("method"), "path": scope.get("path"), "status": state["status"],
+               "bytes_in": state["bytes_in"], "total_ms": round(total_ms, 2),
+               "stages_ms": {k: round(v, 2) for k, v in log["stages_ms"].items()}}
+        for k in ("error", "field", "worker_pid", "planner_ms"):
+            if log.get(k) is not None:
+                rec[k] = log[k]
+        ACCESS_LOG.info(json.dumps(rec, default=str))
+
+
+# ----------------------------------------------------------------------------- app
+
+_UNITS = {
+    "rgb": "colour image file (PNG / JPEG / any format Pillow reads), H x W pixels; size <= max_pixels "
+           "(width x height) and max_file_bytes",
+    "depth": "depth image: .npy float array in metres (H x W, 0 or NaN = no reading), or a 16-bit PNG in "
+             "units of 1/depth_scale metre; same H x W as rgb",
+    "camera": "camera.json: width, height (pixels), fx, fy, cx, cy (pixels), optional T_world_camera "
+              "(4 x 4 row-major, metres) - the pose of the camera's OpenCV optical frame in the world",
+    "instruction": "the task in plain words, e.g. 'I am thirsty' (at most max_instruction_chars characters)",
+    "objects": "optional comma-separated labels of the objects in view (candidates for the reasoner)",
+    "depth_scale": "for a PNG depth image: depth units per metre (1000 = millimetres); ignored for .npy",
+    "mask": "optional image, H x W: nonzero pixels = the part to grasp (used as object and part mask)",
+    "object_mask": "optional image, H x W: nonzero pixels = the target object",
+    "part_mask": "optional image, H x W: nonzero pixels = the part to grasp",
+    "method": "grasp selection method: graspnet, thinkgrasp, affordgrasp or ours",
+    "reasoner": "reasoner backend name (default: the server's --reasoner)",
+    "grounder": "grounder backend: mask (needs a mask) or transformers; default: mask when a mask is given",
+    "grasp": "grasp generator backend: antipodal or contact_graspnet",
+    "selector": "optional selector override: paper, top_score, grid or ours",
+}
+
+
+def create_app(default_reasoner: str = "knowledge", workers: int | None = None,
+               limits: ServiceLimits | None = None, token: str | None = None,
+               plan_job: Callable[..., dict] = plan_in_worker):
+    """The ASGI app.
+
+    Args:
+        default_reasoner: reasoner backend used when a request names none.
+        workers: planner processes (each with its own pipelines); default ``min(4, CPU count)``.
+        limits: :class:`ServiceLimits` (sizes, pixels, times, queue).
+        token: bearer token required on ``/v1/*`` (None: no auth; default env AFFORDGRASP_TOKEN).
+        plan_job: the function a worker runs per request (a picklable module-level function;
+            tests inject slow or failing ones here).
+    """
+    require("fastapi", "serve")
+    require("multipart", "serve", "python-multipart")
+    from fastapi import FastAPI, File, Form, Request, UploadFile
+    from fastapi.concurrency import run_in_threadpool
     from fastapi.exceptions import RequestValidationError
+    from fastapi.responses import JSONResponse
+    from starlette.exceptions import HTTPException as StarletteHTTPException
+
+    from . import __version__
+    from .io import read_camera, read_depth, read_mask, read_rgb
+    from .pipeline import PipelineConfig
+    from .types import Observation
+
+    limits = limits or ServiceLimits()
+    if workers is None:
+        workers = max(1, min(4, os.cpu_count() or 1))
+    if isinstance(workers, bool) or not isinstance(workers, int) or workers < 1:
+        raise ConfigError(f"workers must be an integer >= 1, got {workers!r}")
+    token = token if token is not None else (os.environ.get("AFFORDGRASP_TOKEN") or None)
+    # admitted: requests past the queue check and not yet finished in their worker (a request that
+    # timed out still holds its place until its worker is done with it)
+    rt: dict[str, Any] = {"pool": None, "admitted": 0, "plan_s": 1.0}
+
+    @contextlib.asynccontextmanager
+    async def lifespan(app):
+        rt["pool"] = cf.ProcessPoolExecutor(max_workers=workers, mp_context=multiprocessing.get_context("spawn"),
+                                            initializer=_worker_init)
+        try:
+            yield
+        finally:
+            _stop_pool(rt["pool"])
+
+    app = FastAPI(
+        title="affordgrasp", version=__version__, lifespan=lifespan,
+        description=(
+            "Task-oriented grasp planning: an instruction and one RGB-D frame in, one 6-DoF grasp on the "
+            "right part of the right object out. Frames: camera = OpenCV optical frame (x right, y down, "
+            "z forward), metres; gripper = origin at the hand base, +z approach, +x closing. Errors: "
+            "`{\"error\": \"...\", \"field\": \"...\"}` with 400 (bad input), 401 (token), 408 (body too "
+            "slow), 413 (too large), 422 (no grasp / bad form field), 503 + Retry-After (queue full), "
+            f"504 (planning past its time). Limits: body <= {limits.max_request_bytes} bytes, each file "
+            f"<= {limits.max_file_bytes} bytes, images <= {limits.max_pixels} pixels, planning <= "
+            f"{limits.plan_timeout_s:g} s."))
+
+    def _error(status: int, message: str, field: str | None = None, headers: dict | None = None):
+        return JSONResponse(status_code=status, headers=headers,
+                            content={"error": message, **({"field": field} if field else {})})
 
     @app.exception_handler(RequestValidationError)
     def _bad_form(request, exc: RequestValidationError):
@@ -41,65 +342,204 @@ def create_app(default_reasoner: str = "knowledge"):
         errs = exc.errors()
         first = errs[0] if errs else {}
         where = ".".join(str(x) for x in first.get("loc", ()) if x != "body") or "request"
-        return JSONResponse(status_code=422, content={"error": f"{where}: {first.get('msg', 'invalid')}"})
+        return _error(422, f"{where}: {first.get('msg', 'invalid')}", where if where != "request" else None)
 
-    @app.get("/healthz")
+    @app.exception_handler(StarletteHTTPException)
+    def _http_error(request, exc: StarletteHTTPException):
+        return _error(exc.status_code, str(exc.detail), headers=getattr(exc, "headers", None))
+
+    @app.get("/healthz", summary="liveness and load")
     def healthz():
-        return {"status": "ok", "version": __version__}
+        return {"status": "ok", "version": __version__, "workers": workers, "admitted": rt["admitted"],
+                "capacity": workers + limits.max_queue}
 
-    @app.post("/v1/plan")
-    def plan(rgb: UploadFile = File(...), depth: UploadFile = File(...), camera: UploadFile = File(...),
-             instruction: str = Form(...), objects: str | None = Form(None), depth_scale: float = Form(1000.0),
-             mask: UploadFile | None = File(None), object_mask: UploadFile | None = File(None),
-             part_mask: UploadFile | None = File(None), method: str = Form("ours"),
-             reasoner: str = Form(default_reasoner), grounder: str | None = Form(None),
-             grasp: str = Form("antipodal"), selector: str | None = Form(None)):
+    def _decode(tmp: Path, uploads: dict[str, bytes], depth_scale: float, shape_fields: list[str]):
+        """Decode the uploads (in a thread): the Observation and the grounding context. Errors name
+        the field; the temporary paths never appear in them."""
+        paths: dict[str, Path] = {}
+        for name, data in uploads.items():
+            suffix = ".npy" if data[:6] == _NPY_MAGIC else ".img"
+            p = tmp / f"{name}{suffix}"
+            p.write_bytes(data)
+            paths[name] = p
+
+        def run(field: str, fn, *args):
+            try:
+                return fn(*args)
+            except AffordGraspError as e:
+                raise _Reject(400, _scrub(_one_line(e), tmp, paths), field) from None
+
+        rgb = run("rgb", read_rgb, paths["rgb"], limits.max_pixels)
+        if paths["depth"].suffix != ".npy" and not (math.isfinite(depth_scale) and depth_scale > 0):
+            raise _Reject(400, "depth_scale must be a positive number (depth units per metre)", "depth_scale")
+        depth = run("depth", read_depth, paths["depth"], depth_scale, limits.max_pixels)
+        intr, T = run("camera", read_camera, paths["camera"])
+        obs = run(None, Observation, rgb, depth, intr, T)
+        masks = {f: run(f, read_mask, paths[f], obs.depth_m.shape, f, limits.max_pixels) for f in shape_fields}
+        return obs, masks
+
+    @app.post(
+        "/v1/plan", summary="plan a grasp for an instruction on one RGB-D frame",
+        responses={200: {"description": "the grasp.json document: affordance, grasp (T_camera_grasp 4x4, "
+                                        "center_camera in metres, width_m in metres, score in [0, 1], "
+                                        "T_world_grasp when the camera pose is known), timings_ms per stage "
+                                        "(milliseconds)"},
+                   400: {"description": "bad input (`error` says what, `field` which form field)"},
+                   401: {"description": "a bearer token is required"},
+                   408: {"description": "the request body arrived too slowly"},
+                   413: {"description": "the request or one file is too large"},
+                   422: {"description": "no grasp found (the document is included), or a bad form field"},
+                   503: {"description": "the queue is full; retry after `Retry-After` seconds"},
+                   504: {"description": "planning ran past the time limit"}})
+    async def plan(request: Request,
+                   rgb: UploadFile = File(..., description=_UNITS["rgb"]),
+                   depth: UploadFile = File(..., description=_UNITS["depth"]),
+                   camera: UploadFile = File(..., description=_UNITS["camera"]),
+                   instruction: str = Form(..., description=_UNITS["instruction"]),
+                   objects: str | None = Form(None, description=_UNITS["objects"]),
+                   depth_scale: float = Form(1000.0, description=_UNITS["depth_scale"] + " (units per metre)"),
+                   mask: UploadFile | None = File(None, description=_UNITS["mask"]),
+                   object_mask: UploadFile | None = File(None, description=_UNITS["object_mask"]),
+                   part_mask: UploadFile | None = File(None, description=_UNITS["part_mask"]),
+                   method: str = Form("ours", description=_UNITS["method"]),
+                   reasoner: str = Form(default_reasoner, description=_UNITS["reasoner"]),
+                   grounder: str | None = Form(None, description=_UNITS["grounder"]),
+                   grasp: str = Form("antipodal", description=_UNITS["grasp"]),
+                   selector: str | None = Form(None, description=_UNITS["selector"])):
+        log = request.scope.get("affordgrasp_log") or {"stages_ms": {}}
+        stages = log["stages_ms"]
+        t_start = time.perf_counter()
+        admitted = False
         try:
-            with tempfile.TemporaryDirectory() as tmp:
-                tmp = Path(tmp)
+            # -- cheap checks first: fields, sizes, configuration
+            if not instruction.strip():
+                raise _Reject(400, "the instruction is empty", "instruction")
+            if len(instruction) > limits.max_instruction_chars:
+                raise _Reject(400, f"the instruction is {len(instruction)} characters long, over the limit of "
+                                   f"{limits.max_instruction_chars}", "instruction")
+            cands = [s.strip() for s in objects.split(",") if s.strip()] if objects else None
+            if cands is not None and len(cands) > limits.max_objects:
+                raise _Reject(400, f"{len(cands)} objects given, over the limit of {limits.max_objects}", "objects")
+            # -- admission: a bounded queue in front of the workers (before any decoding work)
+            if rt["admitted"] >= workers + limits.max_queue:
+                wait_s = max(1, math.ceil(rt["plan_s"] * (rt["admitted"] + 1) / workers))
+                raise _Reject(503, f"the planner is busy ({rt['admitted']} requests admitted, {workers} "
+                                   f"worker(s)); retry in {wait_s} s", headers={"Retry-After": str(wait_s)})
+            rt["admitted"] += 1
+            admitted = True
+            files = {"rgb": rgb, "depth": depth, "camera": camera, "mask": mask, "object_mask": object_mask,
+                     "part_mask": part_mask}
+            uploads: dict[str, bytes] = {}
+            for name, up in files.items():
+                if up is None:
+                    continue
+                size = getattr(up, "size", None)
+                if size is not None and size > limits.max_file_bytes:
+                    raise _Reject(413, f"{name} is {size} bytes, over the limit of {limits.max_file_bytes}", name)
+                data = await up.read(limits.max_file_bytes + 1)
+                if len(data) > limits.max_file_bytes:
+                    raise _Reject(413, f"{name} is over the limit of {limits.max_file_bytes} bytes", name)
+                if not data:
+                    raise _Reject(400, f"{name} is an empty file", name)
+                uploads[name] = data
+            mask_fields = [f for f in ("mask", "object_mask", "part_mask") if f in uploads]
+            if "mask" in uploads:
+                mask_fields = ["mask"]
+            g = grounder or ("mask" if mask_fields else "transformers")
+            if g == "oracle":
+                raise _Reject(400, "the oracle grounder works only inside the simulator", "grounder")
+            if g == "mask" and not mask_fields:
+                raise _Reject(400, "the mask grounder needs a mask, or object_mask / part_mask", "mask")
+            try:
+                PipelineConfig.for_method(method, reasoner=reasoner, grounder=g, grasp=grasp, selector=selector)
+            except ConfigError as e:
+                field = next((f for f in ("method", "reasoner", "grounder", "grasp", "selector")
+                              if str(e).startswith(f"{f}:") or f"unknown {f}" in str(e)), None)
+                raise _Reject(400, _one_line(e), field) from None
+            stages["receive"] = (time.perf_counter() - t_start) * 1e3
 
-                def save(up: UploadFile, name: str) -> Path:
-                    data = up.file.read()
-                    suffix = Path(up.filename or "").suffix.lower()
-                    if not suffix:  # no file name: recognise a .npy array by its magic bytes
-                        suffix = ".npy" if data[:6] == b"\x93NUMPY" else ".bin"
-                    p = tmp / f"{name}{suffix}"
-                    p.write_bytes(data)
-                    return p
+            # -- decode in a thread (PIL / numpy release the GIL for the heavy parts)
+            t = time.perf_counter()
+            with tempfile.TemporaryDirectory(prefix="affordgrasp-") as tmp:
+                obs, masks = await run_in_threadpool(_decode, Path(tmp), uploads, depth_scale, mask_fields)
+            del uploads
+            stages["decode"] = (time.perf_counter() - t) * 1e3
+            if "mask" in masks:
+                ctx = {"object_mask": masks["mask"], "part_mask": masks["mask"]}
+            else:
+                ctx = dict(masks)
+                if "part_mask" in ctx:
+                    ctx.setdefault("object_mask", ctx["part_mask"])
+                elif "object_mask" in ctx:
+                    ctx["part_mask"] = ctx["object_mask"]
 
-                obs = load_observation(save(rgb, "rgb"), save(depth, "depth"), save(camera, "camera"),
-                                       depth_scale)
-                ctx = {}
-                if mask is not None:
-                    m = read_mask(save(mask, "mask"), obs.depth_m.shape, "mask")
-                    ctx = {"object_mask": m, "part_mask": m}
-                else:
-                    if object_mask is not None:
-                        ctx["object_mask"] = read_mask(save(object_mask, "object_mask"), obs.depth_m.shape,
-                                                       "object_mask")
-                    if part_mask is not None:
-                        ctx["part_mask"] = read_mask(save(part_mask, "part_mask"), obs.depth_m.shape, "part_mask")
-                        ctx.setdefault("object_mask", ctx["part_mask"])
-                    elif "object_mask" in ctx:
-                        ctx["part_mask"] = ctx["object_mask"]
-                g = grounder or ("mask" if ctx else "transformers")
-                if g == "oracle":
-                    raise InputError("the oracle grounder works only inside the simulator")
-                if g == "mask" and not ctx:
-                    raise InputError("the mask grounder needs a mask, or object_mask / part_mask")
-                key = (method, reasoner, g, grasp, selector)
-                with _LOCK:
-                    if key not in pipelines:
-                        pipelines[key] = Pipeline(PipelineConfig.for_method(
-                            method, reasoner=reasoner, grounder=g, grasp=grasp, selector=selector))
-                    pipe = pipelines[key]
-                    cands = [s.strip() for s in objects.split(",") if s.strip()] if objects else None
-                    result = pipe.plan(obs, instruction, cands, grounding_context=ctx)
-            doc = result.to_json()
-            if not result.ok:
-                return JSONResponse(status_code=422, content={"error": result.message, **doc})
-            return doc
-        except AffordGraspError as e:
-            return JSONResponse(status_code=400, content={"error": str(e).splitlines()[0] if str(e) else "bad input"})
+            t = time.perf_counter()
+            key = (method, reasoner, g, grasp, selector)
+            pool = rt["pool"]
+            loop = asyncio.get_running_loop()
 
+            def finished(f: cf.Future) -> None:  # in the pool's thread: release the place in the loop
+                with contextlib.suppress(BaseException):
+                    f.exception()  # retrieved, so an abandoned failure is not reported as unhandled
+                loop.call_soon_threadsafe(release)
+
+            try:
+                fut = pool.submit(plan_job, key, obs, instruction.strip(), cands, ctx)
+                fut.add_done_callback(finished)
+                admitted = False  # released by `finished`, when the worker is done with it
+                out = await asyncio.wait_for(asyncio.wrap_future(fut), limits.plan_timeout_s)
+            except asyncio.TimeoutError:
+                raise _Reject(504, f"planning did not finish within {limits.plan_timeout_s:g} s") from None
+            except cf.process.BrokenProcessPool:
+                if rt["pool"] is pool:
+                    _restart_pool(rt, workers)
+                raise _Reject(503, "a planner worker died; it has been replaced, retry",
+                              headers={"Retry-After": "1"}) from None
+            stages["plan"] = (time.perf_counter() - t) * 1e3
+            rt["plan_s"] = 0.8 * rt["plan_s"] + 0.2 * out.get("plan_ms", 1000.0) / 1e3
+            for k, v in ((out.get("doc") or {}).get("timings_ms") or {}).items():
+                stages[f"plan.{k}"] = v
+            log["worker_pid"] = out.get("pid")
+            if out["status"] != 200:
+                log["error"] = out.get("error")
+                return JSONResponse(status_code=out["status"],
+                                    content={"error": out.get("error") or "bad input", **(out.get("doc") or {})})
+            return out["doc"]
+        except _Reject as r:
+            log["error"], log["field"] = r.message, r.field
+            return _error(r.status, r.message, r.field, r.headers or None)
+        finally:
+            if admitted:
+                release()
+
+    def release() -> None:
+        rt["admitted"] -= 1
+
+    app.add_middleware(_Guard, limits=limits, token=token)
     return app
+
+
+def _scrub(message: str, tmp: Path, paths: dict[str, Path]) -> str:
+    """A message with the server's temporary paths replaced by the form field names."""
+    for name, p in sorted(paths.items(), key=lambda kv: -len(str(kv[1]))):
+        message = message.replace(str(p), name)
+    return message.replace(str(tmp), "<upload>")
+
+
+def _stop_pool(pool: "cf.ProcessPoolExecutor | None") -> None:
+    if pool is None:
+        return
+    procs = list((getattr(pool, "_processes", None) or {}).values())
+    pool.shutdown(wait=False, cancel_futures=True)
+    for p in procs:
+        if p.is_alive():
+            p.terminate()
+    for p in procs:
+        p.join(timeout=5)
+
+
+def _restart_pool(rt: dict, workers: int) -> None:
+    old = rt["pool"]
+    rt["pool"] = cf.ProcessPoolExecutor(max_workers=workers, mp_context=multiprocessing.get_context("spawn"),
+                                        initializer=_worker_init)
+    _stop_pool(old)
