@@ -16,6 +16,7 @@ import pybullet as p
 
 from ..errors import InputError
 from ..types import CameraIntrinsics, Observation, invert_transform
+from .sensor import SensorProfile, sensor_profile
 
 #: OpenGL camera frame (x right, y up, z backward) -> OpenCV frame (x right, y down, z forward).
 _T_GL_CV = np.diag([1.0, -1.0, -1.0, 1.0])
@@ -63,24 +64,6 @@ def decode_segmentation(seg: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     return body, link
 
 
-def depth_noise(depth_m: np.ndarray, rng: np.random.Generator) -> np.ndarray:
-    """A simple structured-light / ToF style noise model (float32 metres).
-
-    Axial Gaussian noise whose standard deviation grows with range
-    (``sigma = 0.0012 + 0.0019 * (z - 0.4)^2`` metres, the Kinect-style model of
-    Nguyen et al. 2012), plus missing readings (0) on a random 30 % of the
-    pixels at depth discontinuities larger than 2 cm.
-    """
-    z = depth_m.astype(np.float64)
-    sigma = 0.0012 + 0.0019 * (z - 0.4) ** 2
-    noisy = z + rng.standard_normal(z.shape) * sigma
-    gy = np.abs(np.diff(z, axis=0, prepend=z[:1]))
-    gx = np.abs(np.diff(z, axis=1, prepend=z[:, :1]))
-    edge = (np.maximum(gx, gy) > 0.02) & (rng.random(z.shape) < 0.3)
-    noisy[edge] = 0.0
-    return np.clip(noisy, 0.0, None).astype(np.float32)
-
-
 class SimCamera:
     """A pinhole RGB-D camera at a fixed pose.
 
@@ -91,20 +74,26 @@ class SimCamera:
         hfov_deg: horizontal field of view (degrees); the vertical one follows
             from the aspect ratio (square pixels).
         near_m, far_m: clipping planes (metres).
-        noise: add :func:`depth_noise` to every rendered depth image.
+        sensor: the depth-sensor model applied to every rendered depth image: a name of
+            :data:`~affordgrasp.sim.sensor.PROFILES` (``clean`` = the perfect rendered depth,
+            ``realsense`` = D435-like) or a :class:`~affordgrasp.sim.sensor.SensorProfile`.
+        noise: legacy switch: ``True`` means ``sensor="realsense"`` (the old simple noise
+            model is gone; ``realsense`` replaces it).
         shadows: render cast shadows (about twice the render time).
     """
 
     def __init__(self, eye_world, target_world, width: int = 640, height: int = 480,
                  hfov_deg: float = 70.0, near_m: float = 0.05, far_m: float = 3.0,
-                 noise: bool = False, light_direction=(1.0, 0.3, 2.5), shadows: bool = False):
+                 noise: bool = False, light_direction=(1.0, 0.3, 2.5), shadows: bool = False,
+                 sensor: str | SensorProfile = "clean"):
         if int(width) <= 0 or int(height) <= 0:
             raise InputError(f"camera: image size must be positive, got {width}x{height}")
         if not 10.0 <= hfov_deg <= 150.0:
             raise InputError(f"camera: hfov_deg must be in [10, 150], got {hfov_deg}")
         self.width, self.height = int(width), int(height)
         self.near_m, self.far_m = float(near_m), float(far_m)
-        self.noise = bool(noise)
+        self.sensor = sensor_profile("realsense" if noise and sensor == "clean" else sensor)
+        self.noise = not self.sensor.ideal
         self.shadows = bool(shadows)
         self.light_direction = [float(v) for v in light_direction]
         self.eye_world = np.asarray(eye_world, dtype=float)
@@ -130,8 +119,9 @@ class SimCamera:
     def render(self, client: int, rng: np.random.Generator | None = None) -> SimRender:
         """Render RGB, metric depth and segmentation with the tiny renderer.
 
-        ``rng`` drives the depth-noise model when the camera has ``noise`` on
-        (a fixed default generator otherwise, so renders stay deterministic).
+        The camera's sensor model is applied to the depth; ``rng`` drives it (a fixed default
+        generator when None, so renders stay deterministic). ``clean`` returns the renderer's
+        depth untouched.
         """
         _, _, rgba, zbuf, seg = p.getCameraImage(
             self.width, self.height, viewMatrix=self._view, projectionMatrix=self._proj,
@@ -142,7 +132,8 @@ class SimCamera:
         zbuf = np.asarray(zbuf, dtype=np.float64).reshape(self.height, self.width)
         f, n = self.far_m, self.near_m
         depth = (f * n / (f - (f - n) * zbuf)).astype(np.float32)
-        if self.noise:
-            depth = depth_noise(depth, rng if rng is not None else np.random.default_rng(0))
+        if not self.sensor.ideal:
+            depth = self.sensor.apply(depth, rgb, self.intrinsics.fx,
+                                      rng if rng is not None else np.random.default_rng(0))
         body, link = decode_segmentation(np.asarray(seg).reshape(self.height, self.width))
         return SimRender(rgb, depth, body, link, self.intrinsics, self.T_world_camera.copy())

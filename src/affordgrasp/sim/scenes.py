@@ -60,7 +60,7 @@ class Scene:
     def render(self, rng: np.random.Generator | None = None) -> SceneRender:
         """Park the robot out of view and render the camera; masks from the link segmentation."""
         self.world.robot.home()
-        if rng is None and self.world.config.depth_noise:
+        if rng is None and not self.world.camera.sensor.ideal:  # the scene seed drives the sensor
             rng = np.random.default_rng([self.seed, 1])
         raw = self.world.render(rng)
         inst = np.zeros(raw.seg_body.shape, dtype=np.uint16)
@@ -384,8 +384,8 @@ def scene_dict(scene: Scene, render: SceneRender, mask_files: dict[tuple[int, st
                      "parts": parts, "pose": {"position": _r(pos), "quat_xyzw": _r(quat)}, "params": params})
     return {"setting": scene.setting, "seed": scene.seed, "target_category": scene.target.category,
             "target_instance_id": scene.target.instance_id, "settled": bool(scene.settled), "steps": int(scene.steps),
-            "table_z": scene.world.table_z, "image": {"width": render.observation.intrinsics.width,
-                                                      "height": render.observation.intrinsics.height},
+            "table_z": scene.world.table_z, "sensor": scene.world.camera.sensor.name,
+            "image": {"width": render.observation.intrinsics.width, "height": render.observation.intrinsics.height},
             "objects": objs}
 
 

@@ -18,6 +18,7 @@ import pybullet as p
 from ..errors import ConfigError
 from .camera import SimCamera
 from .robot import PandaRobot
+from .sensor import SENSORS
 
 TABLE_Z = 0.625
 
@@ -30,7 +31,10 @@ class WorldConfig:
     solver_iterations: constraint solver iterations per step.
     image_width, image_height: rendered image size (pixels).
     hfov_deg: camera horizontal field of view (degrees).
-    depth_noise: add the depth-noise model to rendered depth (off by default).
+    sensor: depth-sensor profile applied to every rendered depth image, a name of
+        :data:`~affordgrasp.sim.sensor.PROFILES`: ``clean`` (default: the perfect rendered depth)
+        or ``realsense`` (D435-like holes, edge ramps, range-dependent noise, 1 mm steps).
+    depth_noise: legacy switch: ``True`` selects ``sensor="realsense"`` (kept for old configs).
     shadows: render cast shadows (nicer pictures, ~2x slower rendering).
     table_z: table top height (metres).
     workspace_xy: ((x_min, x_max), (y_min, y_max)) object region on the table (metres).
@@ -46,6 +50,7 @@ class WorldConfig:
     image_width: int = 640
     image_height: int = 480
     hfov_deg: float = 70.0
+    sensor: str = "clean"
     depth_noise: bool = False
     table_z: float = TABLE_Z
     workspace_xy: tuple = ((0.30, 0.82), (-0.18, 0.18))
@@ -74,6 +79,11 @@ class WorldConfig:
         (x0, x1), (y0, y1) = self.workspace_xy
         if not (x0 < x1 and y0 < y1):
             raise ConfigError("WorldConfig.workspace_xy must be ((x_min, x_max), (y_min, y_max))")
+        if self.depth_noise and self.sensor == "clean":
+            self.sensor = "realsense"
+        if self.sensor not in SENSORS:
+            raise ConfigError(f"WorldConfig.sensor: unknown sensor {self.sensor!r}; choose one of: "
+                              f"{', '.join(SENSORS)}")
 
 
 class World:
@@ -100,7 +110,7 @@ class World:
             for link in (-1, 0):
                 p.setCollisionFilterPair(self.robot.body_id, self.table_id, link, -1, 0, physicsClientId=self.client)
             self.camera = SimCamera(c.camera_eye, c.camera_target, c.image_width, c.image_height,
-                                    hfov_deg=c.hfov_deg, noise=c.depth_noise, shadows=c.shadows)
+                                    hfov_deg=c.hfov_deg, sensor=c.sensor, shadows=c.shadows)
         except Exception:
             self.close()
             raise
