@@ -309,6 +309,6 @@ def test_access_log_is_one_json_line_with_stage_timings(client, caplog):
     recs = [json.loads(r.getMessage()) for r in caplog.records if r.name == "affordgrasp.access"]
     ok, bad = recs[-2], recs[-1]
     assert ok["request_id"] == "abc123" and ok["status"] == 200 and ok["path"] == "/v1/plan"
-    assert {"receive", "decode", "plan", "plan.reason", "plan.grasp"} <= set(ok["stages_ms"])
+    assert {"receive", "queue", "plan", "plan.reason", "plan.grasp"} <= set(ok["stages_ms"])
     assert ok["bytes_in"] > len(RGB) and ok["total_ms"] >= ok["stages_ms"]["plan"] and ok["worker_pid"]
     assert bad["status"] == 400 and bad["field"] == "rgb" and "cannot read" in bad["error"]

@@ -7,10 +7,10 @@
                     grasp; 503 + Retry-After when the queue is full; 504 when planning runs past its time.
     GET  /healthz   -> {"status": "ok", "version": ..., "workers": ..., "in_flight": ..., "queued": ...}
 
-Serving model: the front end (one asyncio process) receives and checks each request (sizes before
-anything is decoded, images decoded in threads), then hands the decoded observation to one of
-``workers`` planner processes, each holding its own pipelines: requests plan in parallel, one per
-worker, never behind a global lock. At most ``workers + max_queue`` requests are admitted at once;
+Serving model: the front end (one asyncio process) receives each request and checks its fields and
+sizes, then hands the raw uploads to one of ``workers`` planner processes, which decodes them (image
+sizes checked from the headers first) and plans with its own pipelines: requests decode and plan in
+parallel, one per worker, never behind a global lock. At most ``workers + max_queue`` requests are admitted at once;
 the next one gets 503 with a Retry-After estimate.
 
 Limits (:class:`ServiceLimits`): request body size, size of each uploaded file, image pixels (checked
@@ -90,9 +90,13 @@ class ServiceLimits:
 class _Reject(Exception):
     """A request refused with ``status`` and a one-line message (optionally naming a field)."""
 
-    def __init__(self, status: int, message: str, field: str | None = None, headers: dict | None = None):
+    def __init__(self, status: int, message: str, field: str | None = None, headers: dict | None = None,
+                 doc: dict | None = None):
         super().__init__(message)
-        self.status, self.message, self.field, self.headers = status, message, field, headers or {}
+        self.status, self.message, self.field, self.headers, self.doc = status, message, field, headers or {}, doc
+
+    def __reduce__(self):  # picklable back from a worker process
+        return (_Reject, (self.status, self.message, self.field, self.headers, self.doc))
 
     def body(self) -> dict:
         return {"error": self.message, **({"field": self.field} if self.field else {})}
@@ -111,25 +115,74 @@ def _worker_init() -> None:
         torch.set_num_threads(1)
 
 
-def plan_in_worker(key: tuple, obs, instruction: str, candidates, ctx: dict) -> dict:
-    """Plan one request in a worker process with that process's pipeline for ``key``
-    (method, reasoner, grounder, grasp, selector). Returns ``{"status", "doc" | "error", "plan_ms"}``."""
+def decode_request(req: dict) -> tuple:
+    """Decode a request's uploads into ``(Observation, grounding context)``; raises :class:`_Reject`
+    (400, naming the field; the temporary paths never appear in the message).
+
+    ``req``: ``uploads`` (field -> bytes), ``depth_scale``, ``mask_fields``, ``max_pixels``."""
+    from .io import read_camera, read_depth, read_mask, read_rgb
+    from .types import Observation
+
+    uploads, max_pixels = req["uploads"], req["max_pixels"]
+    with tempfile.TemporaryDirectory(prefix="affordgrasp-") as tmp_dir:
+        tmp = Path(tmp_dir)
+        paths: dict[str, Path] = {}
+        for name, data in uploads.items():
+            p = tmp / f"{name}{'.npy' if data[:6] == _NPY_MAGIC else '.img'}"
+            p.write_bytes(data)
+            paths[name] = p
+
+        def run(field, fn, *args):
+            try:
+                return fn(*args)
+            except AffordGraspError as e:
+                raise _Reject(400, _scrub(_one_line(e), tmp, paths), field) from None
+
+        depth_scale = req["depth_scale"]
+        rgb = run("rgb", read_rgb, paths["rgb"], max_pixels)
+        if paths["depth"].suffix != ".npy" and not (math.isfinite(depth_scale) and depth_scale > 0):
+            raise _Reject(400, "depth_scale must be a positive number (depth units per metre)", "depth_scale")
+        depth = run("depth", read_depth, paths["depth"], depth_scale, max_pixels)
+        intr, T = run("camera", read_camera, paths["camera"])
+        obs = run(None, Observation, rgb, depth, intr, T)
+        masks = {f: run(f, read_mask, paths[f], obs.depth_m.shape, f, max_pixels) for f in req["mask_fields"]}
+    if "mask" in masks:
+        return obs, {"object_mask": masks["mask"], "part_mask": masks["mask"]}
+    ctx = dict(masks)
+    if "part_mask" in ctx:
+        ctx.setdefault("object_mask", ctx["part_mask"])
+    elif "object_mask" in ctx:
+        ctx["part_mask"] = ctx["object_mask"]
+    return obs, ctx
+
+
+def plan_in_worker(key: tuple, req: dict) -> dict:
+    """Decode and plan one request in a worker process, with that process's pipeline for ``key``
+    (method, reasoner, grounder, grasp, selector). ``req``: see :func:`decode_request`, plus
+    ``instruction`` and ``candidates``. Returns ``{"status", "doc" | "error", "field", "stages_ms", "pid"}``."""
     from .pipeline import Pipeline, PipelineConfig
 
     t0 = time.perf_counter()
+    stages: dict[str, float] = {}
     try:
+        obs, ctx = decode_request(req)
+        stages["decode"] = (time.perf_counter() - t0) * 1e3
         pipe = _PIPELINES.get(key)
         if pipe is None:
             method, reasoner, grounder, grasp, selector = key
             pipe = _PIPELINES[key] = Pipeline(PipelineConfig.for_method(
                 method, reasoner=reasoner, grounder=grounder, grasp=grasp, selector=selector))
-        result = pipe.plan(obs, instruction, candidates, grounding_context=ctx)
+        t1 = time.perf_counter()
+        result = pipe.plan(obs, req["instruction"], req["candidates"], grounding_context=ctx)
         doc = result.to_json()
+        stages["plan"] = (time.perf_counter() - t1) * 1e3
         out = {"status": 200, "doc": doc} if result.ok else {
             "status": 422, "error": result.message or "no grasp was found", "doc": doc}
+    except _Reject as r:
+        out = {"status": r.status, "error": r.message, "field": r.field}
     except AffordGraspError as e:
         out = {"status": 400, "error": _one_line(e) or "bad input"}
-    return {**out, "plan_ms": (time.perf_counter() - t0) * 1e3, "pid": os.getpid()}
+    return {**out, "stages_ms": stages, "pid": os.getpid()}
 
 
 def _one_line(e: BaseException) -> str:
@@ -291,15 +344,12 @@ def create_app(default_reasoner: str = "knowledge", workers: int | None = None,
     require("fastapi", "serve")
     require("multipart", "serve", "python-multipart")
     from fastapi import FastAPI, File, Form, Request, UploadFile
-    from fastapi.concurrency import run_in_threadpool
     from fastapi.exceptions import RequestValidationError
     from fastapi.responses import JSONResponse
     from starlette.exceptions import HTTPException as StarletteHTTPException
 
     from . import __version__
-    from .io import read_camera, read_depth, read_mask, read_rgb
     from .pipeline import PipelineConfig
-    from .types import Observation
 
     limits = limits or ServiceLimits()
     if workers is None:
@@ -352,31 +402,6 @@ def create_app(default_reasoner: str = "knowledge", workers: int | None = None,
     def healthz():
         return {"status": "ok", "version": __version__, "workers": workers, "admitted": rt["admitted"],
                 "capacity": workers + limits.max_queue}
-
-    def _decode(tmp: Path, uploads: dict[str, bytes], depth_scale: float, shape_fields: list[str]):
-        """Decode the uploads (in a thread): the Observation and the grounding context. Errors name
-        the field; the temporary paths never appear in them."""
-        paths: dict[str, Path] = {}
-        for name, data in uploads.items():
-            suffix = ".npy" if data[:6] == _NPY_MAGIC else ".img"
-            p = tmp / f"{name}{suffix}"
-            p.write_bytes(data)
-            paths[name] = p
-
-        def run(field: str, fn, *args):
-            try:
-                return fn(*args)
-            except AffordGraspError as e:
-                raise _Reject(400, _scrub(_one_line(e), tmp, paths), field) from None
-
-        rgb = run("rgb", read_rgb, paths["rgb"], limits.max_pixels)
-        if paths["depth"].suffix != ".npy" and not (math.isfinite(depth_scale) and depth_scale > 0):
-            raise _Reject(400, "depth_scale must be a positive number (depth units per metre)", "depth_scale")
-        depth = run("depth", read_depth, paths["depth"], depth_scale, limits.max_pixels)
-        intr, T = run("camera", read_camera, paths["camera"])
-        obs = run(None, Observation, rgb, depth, intr, T)
-        masks = {f: run(f, read_mask, paths[f], obs.depth_m.shape, f, limits.max_pixels) for f in shape_fields}
-        return obs, masks
 
     @app.post(
         "/v1/plan", summary="plan a grasp for an instruction on one RGB-D frame",
@@ -458,21 +483,6 @@ def create_app(default_reasoner: str = "knowledge", workers: int | None = None,
                 raise _Reject(400, _one_line(e), field) from None
             stages["receive"] = (time.perf_counter() - t_start) * 1e3
 
-            # -- decode in a thread (PIL / numpy release the GIL for the heavy parts)
-            t = time.perf_counter()
-            with tempfile.TemporaryDirectory(prefix="affordgrasp-") as tmp:
-                obs, masks = await run_in_threadpool(_decode, Path(tmp), uploads, depth_scale, mask_fields)
-            del uploads
-            stages["decode"] = (time.perf_counter() - t) * 1e3
-            if "mask" in masks:
-                ctx = {"object_mask": masks["mask"], "part_mask": masks["mask"]}
-            else:
-                ctx = dict(masks)
-                if "part_mask" in ctx:
-                    ctx.setdefault("object_mask", ctx["part_mask"])
-                elif "object_mask" in ctx:
-                    ctx["part_mask"] = ctx["object_mask"]
-
             t = time.perf_counter()
             key = (method, reasoner, g, grasp, selector)
             pool = rt["pool"]
@@ -484,7 +494,10 @@ def create_app(default_reasoner: str = "knowledge", workers: int | None = None,
                 loop.call_soon_threadsafe(release)
 
             try:
-                fut = pool.submit(plan_job, key, obs, instruction.strip(), cands, ctx)
+                req = {"uploads": uploads, "depth_scale": depth_scale, "mask_fields": mask_fields,
+                       "max_pixels": limits.max_pixels, "instruction": instruction.strip(), "candidates": cands}
+                fut = pool.submit(plan_job, key, req)
+                del req, uploads
                 fut.add_done_callback(finished)
                 admitted = False  # released by `finished`, when the worker is done with it
                 out = await asyncio.wait_for(asyncio.wrap_future(fut), limits.plan_timeout_s)
@@ -495,18 +508,22 @@ def create_app(default_reasoner: str = "knowledge", workers: int | None = None,
                     _restart_pool(rt, workers)
                 raise _Reject(503, "a planner worker died; it has been replaced, retry",
                               headers={"Retry-After": "1"}) from None
-            stages["plan"] = (time.perf_counter() - t) * 1e3
-            rt["plan_s"] = 0.8 * rt["plan_s"] + 0.2 * out.get("plan_ms", 1000.0) / 1e3
+            worker_ms = (time.perf_counter() - t) * 1e3
+            busy_ms = sum((out.get("stages_ms") or {}).values())
+            stages["queue"] = max(0.0, worker_ms - busy_ms)  # waiting for a worker, and the transfer
+            stages.update(out.get("stages_ms") or {})
+            rt["plan_s"] = 0.8 * rt["plan_s"] + 0.2 * busy_ms / 1e3
             for k, v in ((out.get("doc") or {}).get("timings_ms") or {}).items():
                 stages[f"plan.{k}"] = v
             log["worker_pid"] = out.get("pid")
             if out["status"] != 200:
-                log["error"] = out.get("error")
-                return JSONResponse(status_code=out["status"],
-                                    content={"error": out.get("error") or "bad input", **(out.get("doc") or {})})
+                raise _Reject(out["status"], out.get("error") or "bad input", out.get("field"),
+                              doc=out.get("doc"))
             return out["doc"]
         except _Reject as r:
             log["error"], log["field"] = r.message, r.field
+            if r.doc:  # no grasp: the error and the document of what was found
+                return JSONResponse(status_code=r.status, content={"error": r.message, **r.doc})
             return _error(r.status, r.message, r.field, r.headers or None)
         finally:
             if admitted:
