@@ -3,6 +3,7 @@ error episodes. Uses the deterministic fake episodes of tests/bench_fake.py."""
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import os
 import signal
@@ -297,3 +298,41 @@ def test_interrupted_then_resumed_equals_uninterrupted(tmp_path, sig, workers):
     assert json.dumps(a) == json.dumps(b)  # same values, same order
     on_disk = json.loads((out / "summary.json").read_text())
     assert summary_without_timings(on_disk) == a
+
+
+def test_records_and_summary_name_the_sensor(tmp_path):
+    specs = protocol_specs(["graspnet"], ["cup"], ["single"], runs=2, sensor="realsense")
+    summary = run_benchmark(specs, tmp_path, episode_fn=FAST, progress=False)
+    recs = read_episodes(tmp_path / "episodes.jsonl")
+    assert [r["sensor"] for r in recs] == ["realsense"] * 2 and all(r["spec"]["sensor"] == "realsense" for r in recs)
+    assert summary["sensor"] == "realsense" and summary["sensor_profiles"]["realsense"]["ramp_px"] >= 5
+    md = (tmp_path / "report.md").read_text()
+    assert "- sensor: realsense: simulated D435-like depth" in md
+    assert "## Grasp success rate: single (sensor: realsense)" in md
+
+
+def test_resume_refuses_another_sensor(tmp_path):
+    specs = bench_fake.small_grid(runs=1)[:2]  # sensor clean (the default of specs)
+    run_benchmark(specs, tmp_path, episode_fn=FAST, progress=False)
+    other = [dataclasses.replace(s, sensor="realsense") for s in specs]
+    with pytest.raises(InputError, match="sensor 'clean', this run asks for 'realsense'"):
+        run_benchmark(other, tmp_path, episode_fn=FAST, progress=False, resume=True)
+    with pytest.raises(InputError, match="unknown sensor 'kinect'; choose one of: clean, realsense"):
+        dataclasses.replace(specs[0], sensor="kinect")
+
+
+def test_records_from_before_sensors_resume_as_clean(tmp_path):
+    specs = bench_fake.small_grid(runs=1)[:3]
+    run_benchmark(specs[:2], tmp_path, episode_fn=FAST, progress=False)
+    path = tmp_path / "episodes.jsonl"
+    old = []
+    for r in read_episodes(path):  # as written before sensors existed: no sensor anywhere
+        r.pop("sensor")
+        r["spec"].pop("sensor")
+        old.append(json.dumps(r))
+    path.write_text("\n".join(old) + "\n")
+    with pytest.raises(InputError, match="sensor 'clean'"):
+        run_benchmark([dataclasses.replace(s, sensor="realsense") for s in specs], tmp_path, episode_fn=FAST,
+                      progress=False, resume=True)
+    summary = run_benchmark(specs, tmp_path, episode_fn=FAST, progress=False, resume=True)
+    assert summary["meta"]["episodes_run"] == 1 and summary["sensor"] == "clean"

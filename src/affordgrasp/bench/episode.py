@@ -55,7 +55,8 @@ def _pipeline(method: str, backends: dict[str, str], options: dict[str, Any]) ->
 
 def run_episode(spec) -> dict[str, Any]:
     """Run one episode described by an EpisodeSpec-like object (attributes method, setting, object,
-    seed, backends, options). Returns the JSON-serialisable episode record."""
+    seed, backends, options, sensor). Returns the JSON-serialisable episode record; the camera's
+    depth goes through the spec's sensor profile (``clean`` when it names none)."""
     from ..sim.execution import execute_grasp, make_reachable
     from ..sim.scenes import make_scene
     from ..sim.world import WorldConfig
@@ -63,8 +64,10 @@ def run_episode(spec) -> dict[str, Any]:
     method, setting, category, seed = spec.method, spec.setting, spec.object, int(spec.seed)
     backends = dict(getattr(spec, "backends", None) or {})
     options = dict(getattr(spec, "options", None) or {})
+    sensor = getattr(spec, "sensor", None) or "clean"
     timings: dict[str, float] = {}
     record: dict[str, Any] = {"method": method, "setting": setting, "object": category, "seed": seed,
+                              "sensor": sensor,
                               "instruction": None, "success": False, "lifted": False, "on_part": False,
                               "failure": None, "chosen_object": None, "chosen_part": None,
                               "backends": {}, "timings_ms": timings}
@@ -74,8 +77,9 @@ def run_episode(spec) -> dict[str, Any]:
     instr = episode_instruction(category, seed)
     record["instruction"] = instr["instruction"]
     t0 = time.perf_counter()
-    wcfg = WorldConfig(**options.get("world", {})) if options.get("world") else None
+    wcfg = WorldConfig(**{**dict(options.get("world") or {}), "sensor": sensor})
     scene = make_scene(setting, category, seed, config=wcfg)
+    record["sensor"] = scene.world.camera.sensor.name
     timings["scene"] = (time.perf_counter() - t0) * 1e3
     try:
         t0 = time.perf_counter()

@@ -86,7 +86,9 @@ def summarise(records: Iterable[Mapping[str, Any]], specs: Sequence[EpisodeSpec]
     Returns a JSON-ready dict: ``schema``, ``episodes`` (requested, executed, missing,
     errors), ``methods``/``settings``/``objects``/``seeds`` (canonical order), ``results``
     [method][setting] -> {objects: {obj: counts}, avg_gsr, counts..., failures},
-    ``backends``, ``timings_ms`` [method][stage] -> {n, p50, p95}, ``meta``.
+    ``backends``, ``sensor`` (the simulated depth sensor of the specs; names joined by ", " if
+    several), ``sensor_profiles`` (name -> the profile's parameters), ``timings_ms`` [method][stage]
+    -> {n, p50, p95}, ``meta``.
     """
     wanted = {s.key(): s for s in specs}
     by_key: dict[str, Mapping[str, Any]] = {}
@@ -98,6 +100,7 @@ def summarise(records: Iterable[Mapping[str, Any]], specs: Sequence[EpisodeSpec]
     settings = canonical_order((s.setting for s in specs), SETTINGS)
     objects = canonical_order((s.object for s in specs), PAPER_OBJECTS)
     seeds = sorted({s.seed for s in specs})
+    sensors = sorted({s.sensor for s in specs})
 
     cells: dict[tuple[str, str, str], list[Mapping[str, Any]]] = {}
     for k in sorted(by_key):
@@ -169,12 +172,27 @@ def summarise(records: Iterable[Mapping[str, Any]], specs: Sequence[EpisodeSpec]
         "settings": settings,
         "objects": objects,
         "seeds": seeds,
+        "sensor": ", ".join(sensors),
+        "sensor_profiles": _sensor_profiles(sensors),
         "results": results,
         "backends": {"used": backends, "by_method": {m: by_method[m] for m in methods if m in by_method},
                      "oracle_stages": oracle},
         "timings_ms": timings,
         "meta": dict(meta or {}),
     }
+
+
+def _sensor_profiles(names: Sequence[str]) -> dict[str, dict[str, Any]]:
+    from ..sim.sensor import PROFILES
+
+    return {n: {k: d["value"] for k, d in PROFILES[n].describe().items()} for n in names if n in PROFILES}
+
+
+def _sensor_line(summary: Mapping[str, Any]) -> str:
+    from ..sim.sensor import PROFILES
+
+    names = [n.strip() for n in str(summary.get("sensor") or "clean").split(",")]
+    return "; ".join(PROFILES[n].summary() if n in PROFILES else n for n in names)
 
 
 def summary_without_timings(summary: Mapping[str, Any]) -> dict[str, Any]:
@@ -267,6 +285,7 @@ def render_report(summary: Mapping[str, Any]) -> str:
     meta = summary.get("meta") or {}
     out = ["# affordgrasp benchmark report", ""]
     out.append(f"- backends: {_backends_line(summary)}")
+    out.append(f"- sensor: {_sensor_line(summary)}")
     if summary["backends"]["oracle_stages"]:
         out.append(f"- oracle used for: {', '.join(summary['backends']['oracle_stages'])} "
                    "(ground truth from the simulator; not available on a real robot)")
@@ -285,7 +304,8 @@ def render_report(summary: Mapping[str, Any]) -> str:
     out.append("")
 
     for st in summary["settings"]:
-        out += [f"## Grasp success rate: {st}", ""] + _gsr_table(summary, st) + [""]
+        out += [f"## Grasp success rate: {st} (sensor: {summary.get('sensor') or 'clean'})", ""]
+        out += _gsr_table(summary, st) + [""]
 
     out += ["## Lift-only and on-part rates", "",
             ("Lifted: the target rose >= 10 cm and stayed, whatever part was held. On part: both "
@@ -359,7 +379,7 @@ def plot_gsr(summary: Mapping[str, Any], path: str | os.PathLike) -> Path:
         ax.set_xticks(range(len(objs)), objs)
         ax.set_ylim(0, 1.05)
         ax.set_ylabel("GSR")
-        ax.set_title(f"{st}: grasp success rate per object")
+        ax.set_title(f"{st}: grasp success rate per object (sensor: {summary.get('sensor') or 'clean'})")
         ax.grid(axis="y", alpha=0.3)
         ax.legend(fontsize=8, loc="upper left", bbox_to_anchor=(1.01, 1.0))
     n = summary["episodes"]["executed"]

@@ -23,7 +23,7 @@ from typing import Any
 from ..errors import ConfigError, InputError
 from .executors import DEFAULT_EPISODE_FN, resolve_episode_fn, run_specs
 from .report import summarise, write_json_atomic, write_report
-from .spec import EpisodeSpec, key_of
+from .spec import EpisodeSpec, key_of, spec_conflict
 
 EPISODES_FILE = "episodes.jsonl"
 SUMMARY_FILE = "summary.json"
@@ -104,10 +104,6 @@ class _EpisodeLog:
         if self.fd >= 0:
             os.close(self.fd)  # releases the lock
             self.fd = -1
-
-
-def _normalised(spec_dict: Mapping[str, Any]) -> str:
-    return json.dumps(spec_dict, sort_keys=True)
 
 
 # ----------------------------------------------------------------------------- run
@@ -209,12 +205,9 @@ def run_benchmark(
         for rec in read_episodes(path, repair=True):
             k = key_of(rec)
             done.setdefault(k, rec)
-            if (k in wanted and isinstance(rec.get("spec"), dict)
-                    and _normalised(rec["spec"]) != _normalised(wanted[k].to_dict())):
-                raise InputError(
-                    f"episode {k} in {path} was run with other backends or options "
-                    f"({rec['spec'].get('backends')}, options {rec['spec'].get('options')}); "
-                    f"use a new --out")
+            why = spec_conflict(rec.get("spec"), wanted[k]) if k in wanted else None
+            if why:  # other backends, options or sensor
+                raise InputError(f"episode {k} in {path} {why}; use a new --out")
         pending = [s for s in specs if s.key() not in done]
         already = [done[k] for k in wanted if k in done]
         n_succ = sum(bool(r.get("success")) for r in already)
@@ -225,7 +218,8 @@ def run_benchmark(
                 bar.set_postfix_str(f"GSR {n_succ / n_done:.2f}")
             results = run_specs(pending, episode_fn, workers, executor, ray_address, episode_timeout_s)
             try:
-                for _spec, rec in results:
+                for spec, rec in results:
+                    rec.setdefault("sensor", spec.sensor)  # also on error and timeout records
                     log.append(rec)
                     n_done += 1
                     n_succ += bool(rec.get("success"))

@@ -30,6 +30,8 @@ PAPER_OBJECTS: tuple[str, ...] = ("cup", "spoon", "hammer", "bowl", "screwdriver
 BACKEND_STAGES: tuple[str, ...] = ("reasoner", "grounder", "grasp", "selector")
 #: Offline default backends (docs/PROTOCOL.md section 7): knowledge-base reasoner, oracle grounding, antipodal grasps.
 DEFAULT_BACKENDS: dict[str, str] = {"reasoner": "knowledge", "grounder": "oracle", "grasp": "antipodal"}
+#: Sensor of an episode spec that names none: records written before sensors existed saw perfect depth.
+LEGACY_SENSOR = "clean"
 #: Runs per (method, setting, object) in the paper's protocol.
 DEFAULT_RUNS = 50
 
@@ -93,8 +95,10 @@ class EpisodeSpec:
         seed: scene seed (int >= 0); the same seed gives the same scene for every method.
         backends: stage -> backend name: ``reasoner``, ``grounder``, ``grasp`` required,
             ``selector`` optional (each method has its own by default).
-        options: further JSON-serialisable episode options (e.g. depth noise), passed to the
-            episode function untouched.
+        options: further JSON-serialisable episode options, passed to the episode function untouched.
+        sensor: simulated depth-sensor profile (``clean`` or ``realsense``, see
+            :mod:`affordgrasp.sim.sensor`); default ``clean``, what specs without one were run with
+            (the ``bench`` command's default is ``realsense``).
     """
 
     method: str
@@ -103,6 +107,7 @@ class EpisodeSpec:
     seed: int
     backends: dict[str, str] = field(default_factory=lambda: dict(DEFAULT_BACKENDS))
     options: dict[str, Any] = field(default_factory=dict)
+    sensor: str = LEGACY_SENSOR
 
     def __post_init__(self):
         _check_name("method", self.method)
@@ -117,6 +122,9 @@ class EpisodeSpec:
         if not isinstance(self.options, Mapping):
             raise InputError(f"episode options must be a dict, got {type(self.options).__name__}")
         object.__setattr__(self, "options", _check_json("options", dict(self.options)))
+        from ..sim.sensor import sensor_profile
+
+        sensor_profile(self.sensor)  # InputError listing the choices
 
     def key(self) -> str:
         """Stable identifier ``method|setting|object|seed`` (what ``--resume`` matches on)."""
@@ -138,7 +146,28 @@ class EpisodeSpec:
         return cls(
             method=d["method"], setting=d["setting"], object=d["object"], seed=d["seed"],
             backends=dict(d.get("backends") or DEFAULT_BACKENDS), options=dict(d.get("options") or {}),
+            sensor=d.get("sensor") or LEGACY_SENSOR,
         )
+
+
+def spec_conflict(recorded: Any, spec: EpisodeSpec) -> str | None:
+    """Why the spec recorded with an episode (``record["spec"]``) is not ``spec``, or None if it is.
+
+    A recorded spec without a ``sensor`` was run with :data:`LEGACY_SENSOR`.
+    """
+    if not isinstance(recorded, Mapping):
+        return None
+    try:
+        rec = EpisodeSpec.from_dict(recorded).to_dict()
+    except (InputError, ConfigError):
+        rec = dict(recorded)
+    want = spec.to_dict()
+    if json.dumps(rec, sort_keys=True) == json.dumps(want, sort_keys=True):
+        return None
+    if rec.get("sensor") != want["sensor"]:
+        return (f"was run with sensor {rec.get('sensor')!r}, this run asks for {want['sensor']!r} "
+                f"(pass --sensor {rec.get('sensor')} to resume it)")
+    return f"was run with other backends or options ({rec.get('backends')}, options {rec.get('options')})"
 
 
 def key_of(record: Mapping[str, Any]) -> str:
@@ -170,8 +199,9 @@ def protocol_specs(
     seed_offset: int = 0,
     backends: Mapping[str, str] | None = None,
     options: Mapping[str, Any] | None = None,
+    sensor: str = LEGACY_SENSOR,
 ) -> list[EpisodeSpec]:
-    """The full benchmark grid: every method x setting x object x seed.
+    """The full benchmark grid: every method x setting x object x seed, all with ``sensor``.
 
     Seeds are ``seed_offset .. seed_offset + runs - 1``, the same for every method and
     object, so that methods are compared on the same scenes. ``backends`` is merged over
@@ -188,7 +218,8 @@ def protocol_specs(
     merged = {**DEFAULT_BACKENDS, **dict(backends or {})}
     opts = dict(options or {})
     return [
-        EpisodeSpec(method=m, setting=s, object=o, seed=seed, backends=dict(merged), options=dict(opts))
+        EpisodeSpec(method=m, setting=s, object=o, seed=seed, backends=dict(merged), options=dict(opts),
+                    sensor=sensor)
         for s in settings
         for o in objects
         for seed in range(seed_offset, seed_offset + runs)
@@ -196,11 +227,11 @@ def protocol_specs(
     ]
 
 
-def quick_specs(backends: Mapping[str, str] | None = None, options: Mapping[str, Any] | None = None
-                ) -> list[EpisodeSpec]:
+def quick_specs(backends: Mapping[str, str] | None = None, options: Mapping[str, Any] | None = None,
+                sensor: str = LEGACY_SENSOR) -> list[EpisodeSpec]:
     """The :data:`QUICK` CI subset as specs."""
     return protocol_specs(QUICK["methods"], QUICK["objects"], QUICK["settings"], QUICK["runs"],
-                          QUICK["seed_offset"], backends, options)
+                          QUICK["seed_offset"], backends, options, sensor)
 
 
 def canonical_order(values: Iterable[str], preferred: Sequence[str]) -> list[str]:
