@@ -49,3 +49,23 @@ def test_cli_objects_json(capsys):
     assert {d["name"] for d in doc["distractors"]} == {"box", "can", "ball", "block"}
     assert main(["objects"]) == 0
     assert "scissors" in capsys.readouterr().out
+
+
+def test_cli_scene_sensor(tmp_path, capsys):
+    base = ["scene", "--object", "mug", "--seed", "1", "--width", "160", "--height", "120"]
+    assert main([*base, "--out", str(tmp_path / "rs")]) == 0  # default: realsense
+    assert main([*base, "--sensor", "clean", "--out", str(tmp_path / "clean")]) == 0
+    assert "sensor clean" in capsys.readouterr().out
+    rs, clean = np.load(tmp_path / "rs" / "depth.npy"), np.load(tmp_path / "clean" / "depth.npy")
+    assert json.loads((tmp_path / "rs" / "scene.json").read_text())["sensor"] == "realsense"
+    assert json.loads((tmp_path / "clean" / "scene.json").read_text())["sensor"] == "clean"
+    assert (rs == 0).any() and (clean > 0).all()
+    assert np.array_equal(np.asarray(Image.open(tmp_path / "rs" / "rgb.png")),
+                          np.asarray(Image.open(tmp_path / "clean" / "rgb.png")))
+
+
+def test_unknown_sensor_is_one_line_listing_the_choices(tmp_path, capsys):
+    for cmd in (["scene", "--object", "mug"], ["bench", "--quick", "--no-progress"], ["demo"]):
+        assert main([*cmd, "--sensor", "kinect", "--out", str(tmp_path / cmd[0])]) == 2
+        err = capsys.readouterr().err.strip().splitlines()
+        assert err == ["error: unknown sensor 'kinect'; choose one of: clean, realsense"], (cmd, err)

@@ -46,6 +46,23 @@ def grounder_options(args) -> dict:
     return opts
 
 
+def add_sensor_argument(p: argparse.ArgumentParser, default: str = "realsense") -> None:
+    """``--sensor``: the simulated depth sensor (checked in :func:`sensor_name`: a one-line error)."""
+    from ..sim.sensor import SENSORS
+
+    p.add_argument("--sensor", default=default, metavar="{" + ",".join(SENSORS) + "}",
+                   help="simulated depth sensor: clean = the perfect rendered depth; realsense = D435-like "
+                        "(holes beside edges and on dark or metal parts, edge ramps, noise growing with "
+                        "range, 1 mm steps)")
+
+
+def sensor_name(args) -> str:
+    """The validated ``--sensor`` value (InputError listing the choices)."""
+    from ..sim.sensor import sensor_profile
+
+    return sensor_profile(args.sensor).name
+
+
 def split_list(text: str | None) -> list[str] | None:
     if text is None:
         return None

@@ -6,7 +6,7 @@ import sys
 import time
 
 from ..errors import InputError
-from ._common import split_list
+from ._common import add_sensor_argument, sensor_name, split_list
 
 HELP = "run the simulation benchmark (methods x settings x objects x seeds) and write its report"
 DESCRIPTION = (
@@ -15,7 +15,8 @@ DESCRIPTION = (
     "what is done), then writes OUT/summary.json (GSR per method x setting x object, failure reasons, stage "
     "timings p50/p95 in ms), OUT/report.md (tables in the paper's layout, the paper's reported rows beside "
     "them) and OUT/gsr.png. Default backends: knowledge reasoner, oracle grounder (simulator ground-truth "
-    "segmentation, named as such in the report), antipodal grasps."
+    "segmentation, named as such in the report), antipodal grasps; default sensor: realsense (D435-like "
+    "depth; --sensor clean for the perfect rendered depth of earlier runs)."
 )
 
 
@@ -33,6 +34,7 @@ def add_arguments(p) -> None:
     p.add_argument("--grasp", default="antipodal", choices=registry.names("grasp"))
     p.add_argument("--selector", default=None, choices=registry.names("selector"),
                    help="override every method's own selector (default: each method's rule)")
+    add_sensor_argument(p, default="realsense")
     p.add_argument("--workers", type=int, default=1, help="episodes in parallel (processes or Ray tasks)")
     p.add_argument("--executor", default="local", choices=["local", "ray"],
                    help="local process pool, or Ray tasks (extra [ray])")
@@ -52,6 +54,7 @@ def run(args) -> int:
     from ..sim.objects import canonical_category
 
     backends = {"reasoner": args.reasoner, "grounder": args.grounder, "grasp": args.grasp}
+    sensor = sensor_name(args)
     if args.selector:
         backends["selector"] = args.selector
     if args.workers < 1:
@@ -59,20 +62,21 @@ def run(args) -> int:
     if not args.episode_timeout >= 0:  # also refuses NaN
         raise InputError("--episode-timeout must be >= 0 seconds (0 = no limit)")
     if args.quick:
-        specs = quick_specs(backends)
+        specs = quick_specs(backends, sensor=sensor)
     else:
         objects = [canonical_category(o) for o in split_list(args.objects) or []]
         specs = protocol_specs(split_list(args.methods), objects, split_list(args.settings), args.runs,
-                               args.seed_offset, backends)
+                               args.seed_offset, backends, sensor=sensor)
     t0 = time.perf_counter()
     argv = sys.argv[1:]
     command = "affordgrasp " + " ".join(argv) if argv[:1] == ["bench"] else "affordgrasp bench (called from Python)"
-    meta = {"command": command, "workers": args.workers, "executor": args.executor}
+    meta = {"command": command, "workers": args.workers, "executor": args.executor, "sensor": sensor}
     summary = run_benchmark(specs, args.out, workers=args.workers, executor=args.executor, resume=args.resume,
                             ray_address=args.ray_address, progress=not args.no_progress, meta=meta,
                             episode_timeout_s=args.episode_timeout or None)
     wall = time.perf_counter() - t0
-    print(f"{len(specs)} episodes in {wall:.0f} s -> {args.out}/report.md, summary.json, gsr.png, episodes.jsonl")
+    print(f"{len(specs)} episodes (sensor {sensor}) in {wall:.0f} s -> {args.out}/report.md, summary.json, "
+          "gsr.png, episodes.jsonl")
     for m, by_setting in (summary.get("results") or {}).items():
         for setting, res in by_setting.items():
             g = res.get("avg_gsr")

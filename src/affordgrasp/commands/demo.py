@@ -1,8 +1,9 @@
 """``affordgrasp demo``: the main job on embedded defaults, offline.
 
-A cluttered simulated tabletop, the offline knowledge reasoner, oracle grounding
-(the simulator's part segmentation), the default grasp generator, executed on
-the simulated Panda. Prints what it inferred, the grasp and the outcome; writes
+A cluttered simulated tabletop seen by a simulated RealSense-like depth camera
+(``--sensor clean`` for perfect depth), the offline knowledge reasoner, oracle
+grounding (the simulator's part segmentation), the default grasp generator,
+executed on the simulated Panda. Prints what it inferred, the grasp and the outcome; writes
 overlay.png, grasp.html, execution.gif, grasp.json and outcome.json.
 """
 
@@ -16,6 +17,7 @@ import numpy as np
 
 from ..errors import InputError
 from ..pipeline import METHODS, Pipeline, PipelineConfig
+from ._common import add_sensor_argument, sensor_name
 
 HELP = "run the whole system once in simulation (offline, embedded defaults)"
 DESCRIPTION = __doc__
@@ -28,6 +30,7 @@ def add_arguments(p) -> None:
                         "instruction, so the scene holds something that serves it)")
     p.add_argument("--setting", default="clutter", choices=["single", "clutter"], help="scene type")
     p.add_argument("--seed", type=int, default=0, help="scene seed")
+    add_sensor_argument(p, default="realsense")
     p.add_argument("--method", default="ours", choices=list(METHODS), help="pipeline preset (docs/PROTOCOL.md)")
     p.add_argument("--grasp", default="antipodal", help="grasp generator backend")
     p.add_argument("--reasoner", default="knowledge", help="reasoner backend (knowledge is offline)")
@@ -40,11 +43,13 @@ def run(args) -> int:
     from ..sim.execution import execute_grasp, make_reachable
     from ..sim.objects import CATEGORIES, canonical_category
     from ..sim.scenes import make_scene
+    from ..sim.world import WorldConfig
     from ..viz import write_gif
 
     t_start = time.perf_counter()
     if not args.instruction.strip():
         raise InputError("the instruction is empty")
+    sensor = sensor_name(args)
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     cfg = PipelineConfig.for_method(args.method, reasoner=args.reasoner, grounder="oracle", grasp=args.grasp)
@@ -56,8 +61,8 @@ def run(args) -> int:
     else:
         a0 = pipe.reasoner.reason(args.instruction, None, sorted(CATEGORIES))
         target_cat = canonical_category(a0.object)
-    print(f"scene: {args.setting}, target category {target_cat!r} (seed {args.seed})")
-    scene = make_scene(args.setting, target_cat, args.seed)
+    print(f"scene: {args.setting}, target category {target_cat!r} (seed {args.seed}), sensor {sensor}")
+    scene = make_scene(args.setting, target_cat, args.seed, WorldConfig(sensor=sensor))
     try:
         render = scene.render()
         obs = render.observation
@@ -80,7 +85,7 @@ def run(args) -> int:
         if not result.ok:
             print(f"no grasp: {result.message}")
             (out / "outcome.json").write_text(json.dumps({"success": False, "failure": result.failure,
-                                                          "message": result.message}, indent=2))
+                                                          "message": result.message, "sensor": sensor}, indent=2))
             return 1
         g = result.grasps
         Tw = result.T_world_grasp
@@ -112,7 +117,7 @@ def run(args) -> int:
               f"{outcome.both_fingers_contact}, on part={outcome.on_part}, others disturbed={outcome.others_disturbed}")
         print(f"timings (ms): {timings}")
         doc = {"instruction": args.instruction, "scene": {"setting": args.setting, "target": target_cat,
-                                                          "seed": args.seed},
+                                                          "seed": args.seed, "sensor": sensor},
                "backends": cfg.backends(), "outcome": outcome.to_dict(), "timings_ms": timings}
         (out / "outcome.json").write_text(json.dumps(doc, indent=2, default=str))
         print("wrote: " + ", ".join(str(p) for p in paths.values()) + f", {out / 'outcome.json'}")
