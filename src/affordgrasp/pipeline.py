@@ -12,12 +12,14 @@ per-stage wall times are recorded in ``result.timings_ms``.
 from __future__ import annotations
 
 import time
-from dataclasses import asdict, dataclass, field
-from typing import Any, Sequence
+from collections.abc import Sequence
+from dataclasses import asdict, dataclass, field, replace
+from typing import Any
 
 import numpy as np
 
 from . import registry
+from .cloud import DepthCleaning, SupportPlane, clean_depth, estimate_support, fit_plane_ransac, snap_mask
 from .errors import ConfigError, GraspError, InputError
 from .grasping.base import GraspContext
 from .types import GRIPPER_DEPTH_M, Affordance, Grasps, Grounding, Observation, transform_points
@@ -60,6 +62,17 @@ class PipelineConfig:
     #: optional crop of the scene cloud in the world frame: [[x0, x1], [y0, y1], [z0, z1]] metres
     #: (the robot's workspace, as any real cell defines it); needs T_world_camera
     workspace_world: list | None = None
+    #: options of :class:`affordgrasp.cloud.DepthCleaning` (mixed and flying pixels of a real depth
+    #: camera are dropped before the clouds are built; ``{"enabled": False}`` keeps every pixel)
+    depth_cleaning: dict[str, Any] = field(default_factory=dict)
+    #: without ``T_world_camera``, find the table plane in the cloud and use it for "up" and the
+    #: table height (the grasp is still returned in the camera frame only)
+    estimate_support: bool = True
+    #: grow the object and part masks up to this many pixels over the same surface (no depth jump) so
+    #: that masks a few pixels off the depth edges still reach the part's edges; None: 0 for the
+    #: ``oracle`` grounder (the renderer's exact masks), for every other grounder 6 px at 1280 px
+    #: image width and in proportion for other sizes (2 px at 320)
+    mask_snap_px: int | None = None
 
     def __post_init__(self) -> None:
         for kind, name in (("reasoner", self.reasoner), ("grounder", self.grounder), ("grasp", self.grasp),
@@ -69,9 +82,15 @@ class PipelineConfig:
                                   f"{', '.join(registry.names(kind))}")
         if self.cloud not in CLOUD_SOURCES:
             raise ConfigError(f"cloud: must be one of {', '.join(CLOUD_SOURCES)}, got {self.cloud!r}")
+        if not isinstance(self.depth_cleaning, dict):
+            raise ConfigError("depth_cleaning: must be a dict of DepthCleaning options")
+        try:
+            DepthCleaning(**self.depth_cleaning)
+        except TypeError as e:
+            raise ConfigError(f"depth_cleaning: {e}") from None
 
     @classmethod
-    def for_method(cls, method: str, **overrides: Any) -> "PipelineConfig":
+    def for_method(cls, method: str, **overrides: Any) -> PipelineConfig:
         if method not in METHODS:
             raise ConfigError(f"unknown method {method!r}; choose one of: {', '.join(METHODS)}")
         kw = dict(METHODS[method])
@@ -100,6 +119,11 @@ class PlanResult:
     failure: str | None = None  # None, or a reason word: no_object, no_part, no_grasp
     message: str = ""
     n_proposed: int = 0
+    #: where "up" and the table came from: "camera_pose", "plane_fit" (with the plane) or "none"
+    support_source: str = "none"
+    support: SupportPlane | None = None
+    #: pixels of valid depth dropped as mixed or flying pixels before the clouds were built
+    depth_dropped_pixels: int = 0
 
     @property
     def ok(self) -> bool:
@@ -128,6 +152,12 @@ class PlanResult:
             "grasp": None,
             "timings_ms": {k: round(v, 2) for k, v in self.timings_ms.items()},
             "n_proposed": self.n_proposed,
+            "support": {"source": self.support_source,
+                        **({"normal_camera": [float(v) for v in self.support.normal_cam],
+                            "offset_m": float(self.support.offset_m),
+                            "inlier_fraction": float(self.support.inlier_fraction),
+                            "residual_std_m": float(self.support.residual_std_m)} if self.support else {})},
+            "depth_dropped_pixels": int(self.depth_dropped_pixels),
             "failure": self.failure,
             "message": self.message,
         }
@@ -151,28 +181,6 @@ class PlanResult:
             doc["alternatives"] = [{"T_camera_grasp": g.poses[i].tolist(), "score": float(g.score[i]),
                                     "width_m": float(g.width_m[i])} for i in range(1, min(len(g), 6))]
         return doc
-
-
-def fit_plane_ransac(points: np.ndarray, threshold_m: float = 0.006, iterations: int = 200,
-                     seed: int = 0) -> tuple[np.ndarray, float, np.ndarray]:
-    """Dominant plane of (N, 3) points: returns (unit normal n, offset d with n.p + d = 0, inlier mask)."""
-    rng = np.random.default_rng(seed)
-    n_pts = len(points)
-    sample = points if n_pts <= 20000 else points[rng.choice(n_pts, 20000, replace=False)]
-    best = (np.array([0.0, 0.0, 1.0]), 0.0, -1)
-    for _ in range(iterations):
-        a, b, c = sample[rng.choice(len(sample), 3, replace=False)]
-        n = np.cross(b - a, c - a)
-        norm = np.linalg.norm(n)
-        if norm < 1e-9:
-            continue
-        n = n / norm
-        d = -float(n @ a)
-        count = int((np.abs(sample @ n + d) < threshold_m).sum())
-        if count > best[2]:
-            best = (n, d, count)
-    n, d, _ = best
-    return n, d, np.abs(points @ n + d) < threshold_m
 
 
 def scene_cloud_without_support(points_cam: np.ndarray, T_world_camera: np.ndarray | None,
@@ -206,6 +214,7 @@ class Pipeline:
         self._grounder = None
         self._generator = None
         self._selector = None
+        self._cleaning = DepthCleaning(**self.config.depth_cleaning)
 
     # Backends are built lazily so that e.g. the graspnet baseline never loads the reasoner.
     @property
@@ -260,15 +269,27 @@ class Pipeline:
             grounding = g.ground(observation, affordance, grounding_context)
             timings["ground"] = (time.perf_counter() - t0) * 1e3
         t0 = time.perf_counter()
-        valid = observation.valid_depth
-        scene_pts = observation.points_cam()
+        depth, dropped = clean_depth(observation.depth_m, self._cleaning)
+        cloud_obs = Observation(observation.rgb, depth, observation.intrinsics, observation.T_world_camera)
+        valid = cloud_obs.valid_depth
+        scene_pts = cloud_obs.points_cam()
+        snap = 0
         if grounding is not None:
-            obj_mask = grounding.object_mask.astype(bool) & valid
-            part_mask = grounding.part_mask.astype(bool) & valid
-            object_pts = observation.points_cam(obj_mask) if obj_mask.any() else np.zeros((0, 3))
-            part_pts = observation.points_cam(part_mask) if part_mask.any() else np.zeros((0, 3))
+            snap = cfg.mask_snap_px
+            if snap is None:  # 6 px at 1280 px wide, in proportion for other sizes; none for exact masks
+                snap = 0 if cfg.grounder == "oracle" else int(round(6 * observation.intrinsics.width / 1280))
+            obj_mask = snap_mask(grounding.object_mask, depth, snap) & valid
+            part_mask = snap_mask(grounding.part_mask, depth, snap, within=obj_mask | grounding.part_mask) & valid
+            object_pts = cloud_obs.points_cam(obj_mask) if obj_mask.any() else np.zeros((0, 3))
+            part_pts = cloud_obs.points_cam(part_mask) if part_mask.any() else np.zeros((0, 3))
         else:
             object_pts = part_pts = None
+        T_support = observation.T_world_camera
+        support, support_source = None, "camera_pose" if T_support is not None else "none"
+        if T_support is None and cfg.estimate_support:
+            support = estimate_support(scene_pts)
+            if support is not None:
+                T_support, support_source = support.T_support_camera(), "plane_fit"
         if cfg.cloud == "scene" or grounding is None:
             target_pts = scene_cloud_without_support(scene_pts, observation.T_world_camera, cfg.workspace_world,
                                                      cfg.remove_support_plane)
@@ -279,7 +300,8 @@ class Pipeline:
         timings["cloud"] = (time.perf_counter() - t0) * 1e3
 
         def _result(grasps: Grasps, failure: str | None, message: str, n: int = 0) -> PlanResult:
-            return PlanResult(affordance, grounding, grasps, timings, observation, backends, failure, message, n)
+            return PlanResult(affordance, grounding, grasps, timings, observation, backends, failure, message, n,
+                              support_source, support, int(dropped.sum()))
 
         if grounding is not None and cfg.cloud == "part" and len(part_pts) == 0:
             return _result(Grasps.empty(), "no_part",
@@ -287,7 +309,7 @@ class Pipeline:
         if target_pts is None or len(target_pts) == 0:
             return _result(Grasps.empty(), "no_object", "the target cloud is empty (the mask covers no valid depth)")
         context = GraspContext(points_cam=target_pts, scene_points_cam=scene_pts,
-                               T_world_camera=observation.T_world_camera, object_points_cam=object_pts,
+                               T_world_camera=T_support, object_points_cam=object_pts,
                                extra={"part_points_cam": part_pts, "instruction": instruction,
                                       **(extra or {})})
         t0 = time.perf_counter()
@@ -297,7 +319,10 @@ class Pipeline:
         if n == 0:
             return _result(grasps, "no_grasp", "no grasp found: " + str(grasps.info.get("reason", "none proposed")))
         t0 = time.perf_counter()
-        ranked = self.selector.select(grasps, grounding, observation, context)
+        sel_grounding = grounding
+        if grounding is not None and snap:
+            sel_grounding = replace(grounding, object_mask=obj_mask, part_mask=part_mask)
+        ranked = self.selector.select(grasps, sel_grounding, cloud_obs, context)
         timings["select"] = (time.perf_counter() - t0) * 1e3
         if len(ranked) == 0:
             return _result(ranked, "no_grasp", "no grasp survived selection: "

@@ -66,12 +66,22 @@ class AntipodalConfig:
     side_azimuths: horizontal approach directions tried at each seed (0 = none).
     side_depth_m: fingertip centre this far inside the surface (along -normal) for side approaches.
     side_elevations_deg: downward tilts of the side approaches (0 = horizontal).
-    side_trigger: side approaches are tried only when fewer grasps than this survive the others.
+    side_trigger: part-axis frames, then side approaches, are tried only when fewer grasps than this
+        survive the sources before them.
+    axis_samples: part-axis frames (for parts seen from one side, such as a handle lying on the
+        table): stations along the part's long axis (principal axis of its points in the
+        horizontal plane), fingers closing across it, centred on the part's cross-section.
+    axis_depths_m: fingertip centre this far below the top of the part at each station (metres).
+    axis_tilts_deg: approach tilts about the long axis (0 = straight down), degrees.
+    axis_pitch_deg: extra approach tilts about the closing axis (untilted about the long axis), degrees.
     normal_k: neighbours for the PCA normals.
     min_support: target points needed between the fingers.
     contacts_on_target: both first contacts (the outermost points between the fingers) must be target points.
     table_clearance_m: fingertips must stay this far above the table (when the camera pose is known).
-    table_band_m: scene points this close above the table plane count as table, not obstacles.
+    table_band_m: scene points this close above the table plane count as table, not obstacles (the
+        least band; on a noisy depth camera it widens to 3 robust standard deviations of the
+        table's points, at most ``table_band_max_m``).
+    table_band_max_m: the widest table band (metres).
     max_raise_m: candidates whose hand would dip below the table are raised by up to this much.
     torque_scale_m: with ``context.object_points_cam``, grasps whose closing line passes farther than
         this (horizontally) from the object's centroid get no stability credit (gravity torque).
@@ -114,6 +124,7 @@ class AntipodalConfig:
     contacts_on_target: bool = True
     table_clearance_m: float = 0.001
     table_band_m: float = 0.003
+    table_band_max_m: float = 0.012
     max_raise_m: float = 0.04
     torque_scale_m: float = 0.06
     max_grasps: int = 100
@@ -122,8 +133,13 @@ class AntipodalConfig:
     ik_checks: int = 40
     nms_dist_m: float = 0.006
     nms_angle_deg: float = 15.0
+    axis_samples: int = 9
+    axis_depths_m: tuple = (0.01, 0.02)
+    axis_tilts_deg: tuple = (0.0, 20.0, -20.0, 40.0, -40.0)
+    axis_pitch_deg: tuple = (20.0, -20.0)
     occlusion_fill_m: float = 0.0
     occlusion_fill_step_m: float = 0.005
+    collision_min_points: int = 1
     seed: int = 0
 
     def __post_init__(self) -> None:
@@ -186,6 +202,68 @@ def estimate_table_height(scene_pts_cam: np.ndarray, T_world_camera: np.ndarray 
     if sel.sum() < 0.15 * len(zw):
         return None
     return float(np.median(zw[sel]))
+
+
+def axis_frames(tgt: np.ndarray, g: np.ndarray, cfg: AntipodalConfig) -> tuple[np.ndarray, np.ndarray]:
+    """Part-axis candidate frames: (K, 3, 3) rotations and (K, 3) fingertip centres (camera frame).
+
+    The long axis ``a`` is the principal direction of the target points in the plane perpendicular
+    to gravity ``g``; at ``cfg.axis_samples`` stations along it, the slice of points around the
+    station gives the top of the part (highest point) and the middle of its cross-section; the
+    fingertip centre goes ``axis_depths_m`` below the top, the fingers close across the axis, and
+    the approach is straight down, tilted about the axis, or pitched about the closing axis.
+    """
+    if cfg.axis_samples <= 0 or len(tgt) < MIN_POINTS:
+        return np.zeros((0, 3, 3)), np.zeros((0, 3))
+    up = -g
+    flat = tgt - np.outer(tgt @ up, up)
+    flat = flat - flat.mean(axis=0)
+    _, _, vt = np.linalg.svd(flat, full_matrices=False)
+    a = _unit(vt[0] - up * (vt[0] @ up))
+    b = np.cross(up, a)
+    s_along = tgt @ a
+    lo, hi = np.percentile(s_along, [10, 90])
+    half = max(0.004, 0.5 * (hi - lo) / max(cfg.axis_samples, 1))
+    R_out, c_out = [], []
+    for st in np.linspace(lo, hi, cfg.axis_samples):
+        sl = np.abs(s_along - st) < half
+        if sl.sum() < 5:
+            continue
+        q = tgt[sl]
+        h = q @ up
+        across = q @ b
+        mid_b = 0.5 * (across.min() + across.max())
+        top = h.max()
+        base = tgt[sl].mean(axis=0)
+        base = base + a * (st - base @ a) + b * (mid_b - base @ b) + up * (top - base @ up)
+        for tilt in cfg.axis_tilts_deg:
+            z = _rotate_about(g[None], a[None], np.deg2rad(tilt))[0]
+            x = _rotate_about(b[None], a[None], np.deg2rad(tilt))[0]
+            poses = [(z, x)]
+            if tilt == 0.0:
+                poses += [(_rotate_about(g[None], b[None], np.deg2rad(p))[0], b) for p in cfg.axis_pitch_deg]
+            for z_k, x_k in poses:
+                for dep in cfg.axis_depths_m:
+                    R_out.append(_frames(z_k[None], x_k[None])[0])
+                    c_out.append(base - up * dep)
+    if not R_out:
+        return np.zeros((0, 3, 3)), np.zeros((0, 3))
+    return np.stack(R_out), np.stack(c_out)
+
+
+def table_band(heights_m: np.ndarray, least_m: float, most_m: float) -> float:
+    """Height above the table plane below which scene points count as the table (metres).
+
+    3 robust standard deviations (1.4826 x the median absolute deviation) of the heights of the
+    points within ``most_m`` of the plane, clipped to [least_m, most_m]: a rendered depth image gives
+    ``least_m``, a RealSense (about 2.7 mm of flat-surface noise at 0.5 m) about 8 mm.
+    """
+    h = np.asarray(heights_m, dtype=float)
+    near = h[np.abs(h) < most_m]
+    if len(near) < 50:
+        return float(least_m)
+    sigma = 1.4826 * float(np.median(np.abs(near - np.median(near))))
+    return float(np.clip(3.0 * sigma, least_m, most_m))
 
 
 def fill_occluded(scene_cam: np.ndarray, own_cam: np.ndarray, depth_m: float, step_m: float, own_gap_m: float,
@@ -270,7 +348,14 @@ class AntipodalGenerator:
             # the table is handled analytically (fingertips above its plane); drop it from the obstacles
             T = np.asarray(context.T_world_camera, dtype=float)
             zw = scene @ T[2, :3] + T[2, 3]
-            scene = scene[zw > table_z + cfg.table_band_m]
+            band = table_band(zw - table_z, cfg.table_band_m, cfg.table_band_max_m)
+            scene = scene[zw > table_z + band]
+            # a mask that spills over the part's edge onto the table must not give table contacts
+            on_part = tgt @ T[2, :3] + T[2, 3] > table_z + band
+            if on_part.sum() >= 4:
+                tgt = tgt[on_part]
+            if obj is not None and len(obj):
+                obj = obj[obj @ T[2, :3] + T[2, 3] > table_z + band]
         scn = voxel_downsample(scene, cfg.scene_voxel_m, cfg.max_scene_points, cfg.seed + 1)
         if cfg.occlusion_fill_m > 0 and len(scn):
             scn = fill_occluded(scn, obj if obj is not None and len(obj) else tgt, cfg.occlusion_fill_m,
@@ -392,7 +477,7 @@ class AntipodalGenerator:
                 fix = (deficit > 0) & (deficit < cfg.max_raise_m)
                 centres[fix] -= deficit[fix][:, None] * g[None, :]
             ev = evaluate_candidates(R, centres, scn, scn_is_target, PANDA_HAND, cfg.open_margin_m,
-                                     cfg.min_width_m, tree=s_tree)
+                                     cfg.min_width_m, tree=s_tree, min_hits=cfg.collision_min_points)
             valid = ev["valid"] & (ev["width_m"] <= cfg.max_width_m) & (ev["support"] >= cfg.min_support)
             if cfg.contacts_on_target:
                 on_t = np.zeros(len(valid), bool)
@@ -415,7 +500,7 @@ class AntipodalGenerator:
                 for a in range(0, len(cand_idx), cfg.max_stage2):
                     batch = cand_idx[a:a + cfg.max_stage2]
                     hit = palm_and_sweep_collision(R[batch], fixed[batch], ev["open_m"][batch], palm_cloud,
-                                                   PANDA_HAND)
+                                                   PANDA_HAND, min_hits=cfg.collision_min_points)
                     valid[batch[~hit]] = True
                     ev["reason"][batch[hit]] = 4
                     survivors += int((~hit).sum())
@@ -428,6 +513,12 @@ class AntipodalGenerator:
             R1 = np.concatenate(R_list)
             parts.append((R1, *evaluate(R1, np.concatenate(c_list)), np.concatenate(src_list)))
         out = self._finish(parts, context, cfg, scn, s_tree, obj, g, cos_cone, n_pairs, table_z, t0)
+        if len(out) < cfg.side_trigger:
+            # few grasps: frames across the part's long axis (a handle lying on the table)
+            R3, c3 = axis_frames(tgt, g, cfg)
+            if len(R3):
+                parts.append((R3, *evaluate(R3, c3), np.full(len(R3), 3)))
+                out = self._finish(parts, context, cfg, scn, s_tree, obj, g, cos_cone, n_pairs, table_z, t0)
         if side_R and len(out) < cfg.side_trigger:
             # few (reachable) grasps from above: add side approaches and rank everything again
             R2 = np.concatenate(side_R)

@@ -6,8 +6,8 @@ in the gripper convention of :mod:`affordgrasp.types`.
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
 from collections.abc import Callable
+from dataclasses import dataclass, field
 from typing import Any, Protocol, runtime_checkable
 
 import numpy as np

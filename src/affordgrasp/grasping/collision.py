@@ -86,7 +86,7 @@ def _local_pairs(tree: cKDTree, pts: np.ndarray, R: np.ndarray, centres: np.ndar
 def evaluate_candidates(R: np.ndarray, centres: np.ndarray, scene_pts: np.ndarray,
                         scene_is_target: np.ndarray, model: GripperModel = PANDA_HAND,
                         open_margin_m: float = 0.01, min_width_m: float = 0.005,
-                        tree: cKDTree | None = None) -> dict[str, np.ndarray]:
+                        tree: cKDTree | None = None, min_hits: int = 1) -> dict[str, np.ndarray]:
     """Closing region, width and finger collision of C candidate grasps (stage 1).
 
     R: (C, 3, 3) gripper rotations (columns x closing, y, z approach), camera frame.
@@ -109,6 +109,8 @@ def evaluate_candidates(R: np.ndarray, centres: np.ndarray, scene_pts: np.ndarra
     (indices into scene_pts of the contacts, -1 if none), ``contact_z``
     (mean z of the two contacts in the fingertip frame), ``reason`` (int code:
     0 ok, 1 empty region, 2 too wide/narrow, 3 no target support, 4 collision).
+    A finger collides when at least ``min_hits`` scene points lie in its box (1: any point; more
+    tolerates a few stray points of a real depth camera).
     """
     C = len(centres)
     out = {
@@ -163,7 +165,7 @@ def evaluate_candidates(R: np.ndarray, centres: np.ndarray, scene_pts: np.ndarra
     ho = opening[cand] / 2.0
     fing = ((np.abs(y) < fy + clr) & (z > fz0 - clr) & (z < fz1 + clr)
             & (ax > ho - clr) & (ax < ho + model.finger_thickness_m + clr))
-    collide = np.bincount(cand[fing], minlength=C) > 0
+    collide = np.bincount(cand[fing], minlength=C) >= max(1, int(min_hits))
     sup = np.bincount(cand[region & is_t[idx]], minlength=C)
     reason = np.where(~has, 1, np.where(~fits, 2, np.where(sup < 1, 3, np.where(collide, 4, 0))))
     out.update({"valid": reason == 0, "width_m": width, "open_m": opening, "shift_x": mid, "support": sup,
@@ -173,12 +175,14 @@ def evaluate_candidates(R: np.ndarray, centres: np.ndarray, scene_pts: np.ndarra
 
 
 def palm_and_sweep_collision(R: np.ndarray, centres: np.ndarray, open_m: np.ndarray, scene_pts: np.ndarray,
-                             model: GripperModel = PANDA_HAND, tree: cKDTree | None = None) -> np.ndarray:
+                             model: GripperModel = PANDA_HAND, tree: cKDTree | None = None,
+                             min_hits: int = 1) -> np.ndarray:
     """(C,) bool: a scene point lies in the palm box or in the fingers' approach sweep.
 
     centres: (C, 3) fingertip centres already re-centred between the contacts;
     open_m: (C,) openings. The sweep is the finger boxes extended back along
-    -z by ``model.approach_sweep_m`` (the straight approach from the pre-grasp).
+    -z by ``model.approach_sweep_m`` (the straight approach from the pre-grasp). A grasp collides
+    when at least ``min_hits`` points lie in those boxes.
     """
     C = len(centres)
     if C == 0 or len(scene_pts) == 0:
@@ -202,7 +206,7 @@ def palm_and_sweep_collision(R: np.ndarray, centres: np.ndarray, open_m: np.ndar
     ho = open_m[cand] / 2.0
     sweep = ((ay < model.finger_width_m / 2 + clr) & (z > fz0 - model.approach_sweep_m - clr) & (z < fz1 + clr)
              & (ax > ho - clr) & (ax < ho + model.finger_thickness_m + clr))
-    return np.bincount(cand[palm | sweep], minlength=C) > 0
+    return np.bincount(cand[palm | sweep], minlength=C) >= max(1, int(min_hits))
 
 
 def box_corners(box: np.ndarray) -> np.ndarray:

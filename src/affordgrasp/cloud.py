@@ -1,0 +1,225 @@
+"""Point-cloud and depth-image utilities shared by the stages: the support plane (table) and "up"
+without a camera pose, and the cleaning of real depth images before they become point clouds.
+
+Real depth cameras (a RealSense D435, for example) do not give the clean steps of a rendered depth
+image: across an object edge the depth ramps over several pixels (mixed pixels: points floating
+between the object and the table), single pixels fly off the surface, and some pixels have no depth
+at all. :func:`clean_depth` removes the mixed and flying pixels; :func:`estimate_support` finds the
+table plane and gives a world-like frame (z up, the table at z = 0) when ``T_world_camera`` is
+unknown. All arrays are metres in the OpenCV camera frame (x right, y down, z forward).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from .errors import ConfigError
+
+# --------------------------------------------------------------------------
+# support plane
+# --------------------------------------------------------------------------
+
+def fit_plane_ransac(points: np.ndarray, threshold_m: float = 0.006, iterations: int = 200,
+                     seed: int = 0) -> tuple[np.ndarray, float, np.ndarray]:
+    """Dominant plane of (N, 3) points: returns (unit normal n, offset d with n.p + d = 0, inlier mask)."""
+    rng = np.random.default_rng(seed)
+    n_pts = len(points)
+    sample = points if n_pts <= 20000 else points[rng.choice(n_pts, 20000, replace=False)]
+    best = (np.array([0.0, 0.0, 1.0]), 0.0, -1)
+    for _ in range(iterations):
+        a, b, c = sample[rng.choice(len(sample), 3, replace=False)]
+        n = np.cross(b - a, c - a)
+        norm = np.linalg.norm(n)
+        if norm < 1e-9:
+            continue
+        n = n / norm
+        d = -float(n @ a)
+        count = int((np.abs(sample @ n + d) < threshold_m).sum())
+        if count > best[2]:
+            best = (n, d, count)
+    n, d, _ = best
+    return n, d, np.abs(points @ n + d) < threshold_m
+
+
+@dataclass(frozen=True)
+class SupportPlane:
+    """The table plane seen in a cloud.
+
+    normal_cam: (3,) unit "up" in the camera frame (towards the camera). offset_m: d in
+    ``normal . p + d = 0`` (metres); the height of a point above the plane is ``normal . p + d``.
+    inlier_fraction: share of the points within ``threshold_m`` of the plane. residual_std_m: std of
+    the inliers' distance to the plane (metres; the sensor's flat-surface noise).
+    """
+
+    normal_cam: np.ndarray
+    offset_m: float
+    inlier_fraction: float
+    residual_std_m: float
+
+    def heights(self, points_cam: np.ndarray) -> np.ndarray:
+        """(N,) height of each camera-frame point above the plane (metres)."""
+        return np.asarray(points_cam, float) @ self.normal_cam + self.offset_m
+
+    def T_support_camera(self) -> np.ndarray:
+        """4x4 world-like frame of the plane: z = up, the plane at z = 0, x = the camera's x
+        projected onto the plane. Maps camera points into that frame (``T_<to>_<from>``), so that
+        it can stand in for ``T_world_camera`` where only gravity and the table height matter."""
+        z = self.normal_cam
+        x = np.array([1.0, 0.0, 0.0]) - z * z[0]
+        if np.linalg.norm(x) < 1e-6:
+            x = np.array([0.0, 1.0, 0.0]) - z * z[1]
+        x = x / np.linalg.norm(x)
+        y = np.cross(z, x)
+        T = np.eye(4)
+        T[0, :3], T[1, :3], T[2, :3] = x, y, z
+        T[2, 3] = self.offset_m
+        return T
+
+
+def estimate_support(points_cam: np.ndarray, threshold_m: float = 0.008, min_fraction: float = 0.15,
+                     iterations: int = 200, max_points: int = 5000, seed: int = 0) -> SupportPlane | None:
+    """The dominant plane of a tabletop cloud, refined by least squares, normal towards the camera.
+
+    threshold_m: inlier distance (metres; ~3 sigma of a RealSense's flat-surface noise at 0.5 m).
+    min_fraction: a plane holding fewer of the points is not trusted (None is returned).
+    max_points: the plane is searched on a seeded sample of this many points.
+    """
+    pts = np.asarray(points_cam, dtype=np.float64)
+    if pts.ndim != 2 or pts.shape[1] != 3 or len(pts) < 50:
+        return None
+    rng = np.random.default_rng(seed)
+    if len(pts) > max_points:
+        pts = pts[rng.choice(len(pts), max_points, replace=False)]
+    n, d, inl = fit_plane_ransac(pts, threshold_m, iterations, seed)
+    if inl.sum() < max(3, min_fraction * len(pts)):
+        return None
+    q = pts[inl]
+    centroid = q.mean(axis=0)
+    _, _, vt = np.linalg.svd(q - centroid, full_matrices=False)
+    n = vt[2]
+    d = -float(n @ centroid)
+    if d < 0:  # towards the camera (at the origin): n . 0 + d > 0
+        n, d = -n, -d
+    dist = pts @ n + d
+    inl = np.abs(dist) < threshold_m
+    return SupportPlane(n, d, float(inl.mean()), float(dist[inl].std()))
+
+
+# --------------------------------------------------------------------------
+# depth cleaning
+# --------------------------------------------------------------------------
+
+@dataclass(frozen=True)
+class DepthCleaning:
+    """How :func:`clean_depth` treats a depth image (metres, pixels).
+
+    enabled: True cleans, False leaves the depth untouched, None (default) cleans when the image
+        looks like a sensor's: more than ``auto_hole_fraction`` of its pixels without depth (a
+        RealSense frame: 2-25 %, 10.5 % measured; a rendered image: none).
+    auto_hole_fraction: see ``enabled``.
+    window_px: side of the square window in which the local foreground (nearest) and background
+        (farthest) depths are taken; it must span a mixed-pixel ramp (a D435 ramps over 6-15 px at
+        1280x720, measured on a real frame).
+    jump_m: a window whose depth range exceeds this holds a depth discontinuity.
+    surface_tol_m: a pixel within this of the window's foreground or background depth lies on that
+        surface; one farther from both, in a window with a discontinuity, is a mixed pixel and is
+        dropped. Clean steps (a rendered image) have no pixel between the two surfaces, so they lose
+        nothing.
+    flying_m: a pixel with at least 3 valid neighbours (of its 8) of which at most one lies within
+        ``flying_m`` of its depth is a flying pixel and is dropped.
+    """
+
+    enabled: bool | None = None
+    auto_hole_fraction: float = 0.005
+    window_px: int = 7
+    jump_m: float = 0.015
+    surface_tol_m: float = 0.004
+    flying_m: float = 0.012
+
+    def __post_init__(self) -> None:
+        for name in ("window_px",):
+            v = getattr(self, name)
+            if not isinstance(v, (int, np.integer)) or v < 3 or v % 2 == 0:
+                raise ConfigError(f"DepthCleaning.{name} must be an odd integer >= 3 pixels, got {v!r}")
+        for name in ("jump_m", "surface_tol_m", "flying_m"):
+            if not getattr(self, name) > 0:
+                raise ConfigError(f"DepthCleaning.{name} must be > 0 metres")
+
+
+def clean_depth(depth_m: np.ndarray, config: DepthCleaning | None = None) -> tuple[np.ndarray, np.ndarray]:
+    """Drop mixed and flying pixels from a metric depth image.
+
+    Returns (cleaned float32 depth with the dropped pixels set to 0, (H, W) bool mask of the dropped
+    pixels). Holes (0, NaN, inf) stay holes and are not counted as dropped.
+    """
+    from scipy.ndimage import maximum_filter, minimum_filter
+
+    cfg = config or DepthCleaning()
+    z = np.asarray(depth_m, dtype=np.float32)
+    valid = np.isfinite(z) & (z > 0)
+    enabled = cfg.enabled if cfg.enabled is not None else (1.0 - valid.mean()) > cfg.auto_hole_fraction
+    if not enabled or not valid.any():
+        return np.where(valid, z, 0).astype(np.float32), np.zeros(z.shape, bool)
+    z = np.where(valid, z, 0).astype(np.float32)
+    big = np.float32(1e3)
+    fg = minimum_filter(np.where(valid, z, big), size=cfg.window_px, mode="nearest")
+    bg = maximum_filter(z, size=cfg.window_px, mode="nearest")  # holes are 0: never the maximum of a valid window
+    jump = (bg - fg) > cfg.jump_m
+    between = jump & (z - fg > cfg.surface_tol_m) & (bg - z > cfg.surface_tol_m)
+    # flying pixels: valid neighbours (8-neighbourhood) exist but at most one agrees within flying_m
+    H, W = z.shape
+    pad = np.pad(z, 1, mode="constant")
+    n_valid = np.zeros(z.shape, np.int8)
+    n_agree = np.zeros(z.shape, np.int8)
+    for dy in (-1, 0, 1):
+        for dx in (-1, 0, 1):
+            if dx or dy:
+                nb = pad[1 + dy:1 + dy + H, 1 + dx:1 + dx + W]
+                nv = nb > 0
+                n_valid += nv
+                n_agree += nv & (np.abs(nb - z) < cfg.flying_m)
+    flying = (n_valid >= 3) & (n_agree <= 1)
+    dropped = valid & (between | flying)
+    out = np.where(valid & ~dropped, z, 0).astype(np.float32)
+    return out, dropped
+
+
+def snap_mask(mask: np.ndarray, depth_m: np.ndarray, grow_px: int = 6, max_step_m: float = 0.004,
+              within: np.ndarray | None = None) -> np.ndarray:
+    """Grow a segmentation mask up to ``grow_px`` pixels over the same surface.
+
+    Hand-drawn and detector masks are often a few pixels inside (or beside) the depth edges of the
+    part, so its outermost points, where the fingers close, are missed. A pixel next to the mask joins
+    it when its depth lies within ``max_step_m`` (metres) of the range of the mask's depths among its
+    8 neighbours (no depth discontinuity in between) and, when ``within`` is given, inside that mask
+    too (the object's). ``grow_px = 0`` returns the mask unchanged. Works on the mask's bounding box.
+    """
+    from scipy.ndimage import maximum_filter, minimum_filter
+
+    m = np.asarray(mask, bool)
+    if grow_px <= 0 or not m.any():
+        return m.copy()
+    z = np.asarray(depth_m, dtype=np.float32)
+    vs, us = np.nonzero(m)
+    H, W = m.shape
+    v0, v1 = max(0, vs.min() - grow_px - 1), min(H, vs.max() + grow_px + 2)
+    u0, u1 = max(0, us.min() - grow_px - 1), min(W, us.max() + grow_px + 2)
+    sub = m[v0:v1, u0:u1].copy()
+    zs = z[v0:v1, u0:u1]
+    ok = np.isfinite(zs) & (zs > 0)
+    if within is not None:
+        ok &= np.asarray(within, bool)[v0:v1, u0:u1]
+    big = np.float32(1e3)
+    for _ in range(int(grow_px)):
+        known = sub & ok
+        lo = minimum_filter(np.where(known, zs, big), size=3, mode="constant", cval=big)
+        hi = maximum_filter(np.where(known, zs, -big), size=3, mode="constant", cval=-big)
+        join = ~sub & ok & (zs >= lo - max_step_m) & (zs <= hi + max_step_m)
+        if not join.any():
+            break
+        sub |= join
+    out = m.copy()
+    out[v0:v1, u0:u1] = sub
+    return out

@@ -1,0 +1,118 @@
+"""Depth cleaning, support plane, mask snapping and the real-depth helpers of the antipodal generator."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from affordgrasp.cloud import DepthCleaning, clean_depth, estimate_support, snap_mask
+from affordgrasp.errors import ConfigError
+from affordgrasp.grasping.antipodal import AntipodalConfig, axis_frames, table_band
+from affordgrasp.types import CameraIntrinsics, depth_to_points_cam
+
+
+def step_image(ramp_px: int = 0, holes: bool = True) -> np.ndarray:
+    """A 0.45 m box top on a 0.5 m table, with its left edge as a step or a ramp of ``ramp_px`` pixels."""
+    z = np.full((60, 80), 0.5, np.float32)
+    z[:, 40:] = 0.45
+    if ramp_px:
+        z[:, 40:40 + ramp_px] = np.linspace(0.5, 0.45, ramp_px + 2)[1:-1]
+    if holes:
+        z[0, :40] = 0.0  # 40 of 4800 pixels (0.8 %): a sensor-like image
+    return z
+
+
+def test_clean_steps_lose_nothing_and_ramps_lose_their_middle():
+    z = step_image(0)
+    out, dropped = clean_depth(z, DepthCleaning(enabled=True))
+    assert not dropped.any()
+    np.testing.assert_array_equal(out, np.where(z > 0, z, 0))
+    z = step_image(8)
+    out, dropped = clean_depth(z, DepthCleaning(enabled=True))
+    ramp = np.zeros_like(dropped)
+    ramp[:, 40:48] = True
+    # the ramp's interior goes, the two surfaces stay
+    assert dropped[:, 41:47].all()
+    assert not dropped[:, :38].any() and not dropped[:, 50:].any()
+    assert (out[dropped] == 0).all()
+
+
+def test_flying_pixels_go_and_rendered_images_are_left_alone_by_default():
+    z = step_image(0)
+    z[30, 20] = 0.40  # a pixel flying 10 cm off the table
+    out, dropped = clean_depth(z, DepthCleaning(enabled=True))
+    assert dropped[30, 20] and dropped.sum() == 1
+    z_render = step_image(8, holes=False)  # no holes: a rendered image, cleaning stays off (auto)
+    out, dropped = clean_depth(z_render)
+    assert not dropped.any()
+    out, dropped = clean_depth(step_image(8, holes=True))  # holes: a sensor's image, cleaning on
+    assert dropped.any()
+
+
+def test_depth_cleaning_config_is_validated():
+    with pytest.raises(ConfigError, match="window_px"):
+        DepthCleaning(window_px=4)
+    with pytest.raises(ConfigError, match="jump_m"):
+        DepthCleaning(jump_m=0)
+
+
+def test_support_plane_gives_up_towards_the_camera_and_the_noise():
+    rng = np.random.default_rng(0)
+    K = CameraIntrinsics(160, 120, 120.0, 120.0, 79.5, 59.5)
+    # a table seen from 0.6 m, tilted 30 degrees, with 2 mm of noise, and a box on it
+    v, u = np.mgrid[0:120, 0:160]
+    ray = np.stack([(u - K.cx) / K.fx, (v - K.cy) / K.fy, np.ones_like(u, float)], -1)
+    n = np.array([0.0, -np.sin(np.radians(30)), -np.cos(np.radians(30))])  # up, towards the camera
+    d = 0.6
+    t = -d / (ray @ n)
+    z = (t * ray[..., 2] + rng.normal(0, 0.002, t.shape)).astype(np.float32)
+    z[40:60, 60:90] -= 0.05
+    pts = depth_to_points_cam(z, K)
+    sp = estimate_support(pts)
+    assert sp is not None
+    assert np.degrees(np.arccos(np.clip(sp.normal_cam @ n, -1, 1))) < 3.0
+    assert abs(sp.offset_m - d) < 0.01
+    assert 0.0012 < sp.residual_std_m < 0.003
+    T = sp.T_support_camera()
+    np.testing.assert_allclose(T[:3, :3] @ T[:3, :3].T, np.eye(3), atol=1e-9)
+    h = (pts @ T[:3, :3].T + T[:3, 3])[:, 2]
+    np.testing.assert_allclose(h, sp.heights(pts), atol=1e-9)
+    assert estimate_support(np.zeros((10, 3))) is None
+
+
+def test_snap_mask_grows_over_the_surface_but_not_across_a_jump():
+    z = step_image(0, holes=False)
+    mask = np.zeros(z.shape, bool)
+    mask[20:40, 50:70] = True  # inside the box top, 10 px from its left edge at u = 40
+    grown = snap_mask(mask, z, grow_px=12)
+    assert grown[20:40, 40:50].all()          # grew to the box edge over the same surface
+    assert not grown[:, :40].any()            # never onto the table, 5 cm below
+    assert snap_mask(mask, z, grow_px=0).sum() == mask.sum()
+    within = np.zeros(z.shape, bool)
+    within[15:45, 45:75] = True
+    assert not (snap_mask(mask, z, grow_px=12, within=within) & ~within).any()
+
+
+def test_table_band_follows_the_noise():
+    rng = np.random.default_rng(1)
+    assert table_band(np.zeros(1000), 0.003, 0.012) == 0.003               # rendered: the least band
+    b = table_band(rng.normal(0, 0.0027, 5000), 0.003, 0.012)              # RealSense-like noise
+    assert 0.007 < b < 0.009
+    assert table_band(rng.normal(0, 0.02, 5000), 0.003, 0.012) == 0.012     # capped
+
+
+def test_axis_frames_close_across_a_lying_handle():
+    rng = np.random.default_rng(2)
+    # a handle 12 cm long along camera x, 3 cm across, lying below a top-down camera (gravity +z)
+    pts = np.c_[rng.uniform(-0.06, 0.06, 800), rng.uniform(-0.015, 0.015, 800), 0.5 + rng.uniform(0, 0.003, 800)]
+    g = np.array([0.0, 0.0, 1.0])
+    R, c = axis_frames(pts, g, AntipodalConfig())
+    assert len(R) > 0
+    straight = np.abs(R[:, :, 2] @ g) > 0.999
+    assert straight.any()
+    # fingers close across the handle (camera y), never along it
+    assert np.all(np.abs(R[:, :, 0] @ np.array([1.0, 0.0, 0.0])) < 0.05)
+    # centres below the top surface by the configured depths, on the handle's axis
+    assert np.all(np.abs(c[:, 1]) < 0.004)
+    below_top = np.unique(np.round(c[straight, 2] - pts[:, 2].min(), 3))
+    np.testing.assert_allclose(below_top, AntipodalConfig().axis_depths_m, atol=0.0035)
