@@ -148,7 +148,9 @@ class SensorProfile:
 
     def sigma_m(self, z_m: np.ndarray) -> np.ndarray:
         """Per-pixel axial noise std (metres) at range ``z_m`` (metres)."""
-        return self.noise_sigma_ref_m * (np.asarray(z_m) / self.noise_ref_depth_m) ** self.noise_range_exponent
+        r = np.asarray(z_m) / np.float32(self.noise_ref_depth_m)
+        e = self.noise_range_exponent
+        return np.float32(self.noise_sigma_ref_m) * (r * r if e == 2 else r ** e)
 
     def apply(self, depth_m: np.ndarray, rgb: np.ndarray, fx_px: float, rng: np.random.Generator) -> np.ndarray:
         """The sensor's depth image (float32 metres, 0 = no reading) for a rendered frame.
