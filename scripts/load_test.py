@@ -280,23 +280,57 @@ def good_job(scene):
     return lambda port: post(port, body, ctype)
 
 
+def _burn(n: int) -> float:
+    t0 = time.perf_counter()
+    x = 0
+    for i in range(n):
+        x += i * i
+    return time.perf_counter() - t0
+
+
+def cpu_parallelism(workers: int, n: int = 5_000_000) -> float:
+    """What ``workers`` CPU-bound processes get on this machine now: the throughput of ``workers``
+    parallel busy loops over one alone (``workers`` = all cores free; a shared machine gives less)."""
+    import multiprocessing as mp
+
+    one = _burn(n)
+    with mp.get_context("spawn").Pool(workers) as pool:
+        pool.map(_burn, [1000] * workers)  # started
+        t0 = time.perf_counter()
+        pool.map(_burn, [n] * workers)
+        many = time.perf_counter() - t0
+    return round(workers * one / many, 3)
+
+
 def speedup(scenes, args, out: Path) -> dict:
+    """The same good requests from ``--clients`` clients against 1 worker and ``--workers`` workers,
+    in alternating rounds (so that load from elsewhere on the machine hits both alike)."""
     jobs = [("good", good_job(scenes[i % len(scenes)])) for i in range(args.speed_requests)]
-    res = {}
-    for workers in (1, args.workers):
-        srv = Server(workers, out / f"server_speed_w{workers}.log", 30.0, max_queue=4 * args.clients)
-        try:
-            run_jobs(srv.port, [("warm", good_job(s)) for s in scenes] * workers, workers, time.monotonic() + 300)
-            t0 = time.perf_counter()
-            r = run_jobs(srv.port, jobs, args.clients, time.monotonic() + args.max_seconds)
-            wall = time.perf_counter() - t0
-        finally:
+    configs = (1, args.workers)
+    servers = {w: Server(w, out / f"server_speed_w{w}.log", 30.0, max_queue=4 * args.clients) for w in configs}
+    rounds: dict[int, list[dict]] = {w: [] for w in configs}
+    try:
+        for w, srv in servers.items():
+            run_jobs(srv.port, [("warm", good_job(s)) for s in scenes] * w, w, time.monotonic() + 300)
+        calib = []
+        for _ in range(args.rounds):
+            calib.append(cpu_parallelism(args.workers))
+            for w in configs:
+                t0 = time.perf_counter()
+                r = run_jobs(servers[w].port, jobs, args.clients, time.monotonic() + args.max_seconds)
+                wall = time.perf_counter() - t0
+                lat = [x["ms"] for x in r]
+                rounds[w].append({"requests": len(r), "wall_s": round(wall, 2),
+                                  "throughput_rps": round(len(r) / wall, 3), "p50_ms": pct(lat, 50),
+                                  "p99_ms": pct(lat, 99), "statuses": dict(Counter(x["status"] for x in r))})
+    finally:
+        for srv in servers.values():
             srv.stop()
-        lat = [x["ms"] for x in r]
-        res[f"workers_{workers}"] = {"requests": len(r), "wall_s": round(wall, 2),
-                                     "throughput_rps": round(len(r) / wall, 3), "p50_ms": pct(lat, 50),
-                                     "p99_ms": pct(lat, 99), "statuses": dict(Counter(x["status"] for x in r))}
-    res["speedup"] = round(res[f"workers_{args.workers}"]["throughput_rps"] / res["workers_1"]["throughput_rps"], 3)
+    res = {f"workers_{w}": rounds[w] for w in configs}
+    ratios = [b["throughput_rps"] / a["throughput_rps"] for a, b in zip(rounds[1], rounds[args.workers])]
+    res["speedup_per_round"] = [round(x, 3) for x in ratios]
+    res["speedup"] = round(float(np.median(ratios)), 3)
+    res["cpu_parallelism_per_round"] = calib
     return res
 
 
@@ -367,7 +401,8 @@ def main(argv=None) -> int:
     p.add_argument("--clients", type=int, default=4, help="concurrent clients")
     p.add_argument("--workers", type=int, default=2, help="planner workers of the parallel service")
     p.add_argument("--requests", type=int, default=500, help="requests of the fault phase")
-    p.add_argument("--speed-requests", type=int, default=48, help="good requests of each speed-up run")
+    p.add_argument("--speed-requests", type=int, default=48, help="good requests of each speed-up round")
+    p.add_argument("--rounds", type=int, default=3, help="alternating speed-up rounds (1 worker, N workers)")
     p.add_argument("--body-timeout-s", type=float, default=2.0, help="server's body time limit (fault phase)")
     p.add_argument("--max-seconds", type=float, default=600.0, help="time bound of each phase (seconds)")
     p.add_argument("--seed", type=int, default=0, help="seed of the request mix")
