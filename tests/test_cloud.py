@@ -116,3 +116,24 @@ def test_axis_frames_close_across_a_lying_handle():
     assert np.all(np.abs(c[:, 1]) < 0.004)
     below_top = np.unique(np.round(c[straight, 2] - pts[:, 2].min(), 3))
     np.testing.assert_allclose(below_top, AntipodalConfig().axis_depths_m, atol=0.0035)
+
+
+def test_complete_mask_depth_fills_a_thin_part_from_its_object_but_never_invents_one():
+    from affordgrasp.cloud import complete_mask_depth
+
+    z = np.full((60, 80), 0.5, np.float32)
+    obj = np.zeros(z.shape, bool)
+    obj[10:50, 30:50] = True
+    z[obj] = 0.45
+    part = np.zeros(z.shape, bool)
+    part[20:40, 38:42] = True            # a 4 px stem
+    z[20:40, 38:42] = 0.0                # the sensor lost most of it ...
+    z[20:26, 38:42] = 0.45               # ... but not all (24 of 80 pixels seen)
+    z[28, 38:40] = 0.5                   # and blended two pixels with the table behind
+    out, filled = complete_mask_depth(z, part, obj)
+    assert filled.sum() == part.sum() - 24
+    np.testing.assert_allclose(out[part], 0.45, atol=1e-3)
+    assert (out[~part] == z[~part]).all()
+    z[part] = 0.0                         # nothing of the part seen: nothing invented
+    out, filled = complete_mask_depth(z, part, obj)
+    assert not filled.any() and (out[part] == 0).all()

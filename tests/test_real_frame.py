@@ -121,16 +121,17 @@ def check_grasp(obs, result, ctx, name: str) -> None:
     assert 0.0 <= width <= 0.08, f"{name}: width {width}"
     assert width <= extent + 0.015, f"{name}: width {width:.3f} m but the part spans {extent:.3f} m"
     # 3. independent clearance: the finger pads, opened 1 cm beyond the width on each side, are
-    #    clear of the observed depth and above the table. At most 5 % of the samples may lie behind a
+    #    clear of the observed depth and above the table. At most 3 % of the samples may lie behind a
     #    visible surface: one view cannot tell occupied from occluded, and the lower part of a pad
-    #    beside a lying cylinder is hidden under its silhouette (measured: 0-4.7 % for the grasps
-    #    chosen here; a pad pushed into an object puts a large share of its samples there)
+    #    beside a lying cylinder can hide under its silhouette (measured: 0.0 % for the grasps chosen
+    #    here, up to 4.7 % for other good ones; a pad pushed into an object puts a large share of its
+    #    samples there)
     opening = min(0.08, width + 0.02)
     s = finger_samples(g.poses[0], opening)
     h = support.heights(s)
     assert h.min() > -0.005, f"{name}: a finger pad goes {-h.min():.3f} m into the table"
     inside = samples_inside_matter(s, obs.depth_m, K, h)
-    assert inside.mean() <= 0.05, f"{name}: {inside.mean():.1%} of the finger samples lie inside observed matter"
+    assert inside.mean() <= 0.03, f"{name}: {inside.mean():.1%} of the finger samples lie inside observed matter"
 
 
 @pytest.mark.parametrize("name", sorted(CASES))

@@ -49,8 +49,9 @@ class SupportPlane:
 
     normal_cam: (3,) unit "up" in the camera frame (towards the camera). offset_m: d in
     ``normal . p + d = 0`` (metres); the height of a point above the plane is ``normal . p + d``.
-    inlier_fraction: share of the points within ``threshold_m`` of the plane. residual_std_m: std of
-    the inliers' distance to the plane (metres; the sensor's flat-surface noise).
+    inlier_fraction: share of the points within ``threshold_m`` of the plane. residual_std_m: robust
+    std (1.4826 x the median absolute deviation) of the distance to the plane of the points within
+    3 ``threshold_m`` of it (metres; the sensor's flat-surface noise).
     """
 
     normal_cam: np.ndarray
@@ -104,7 +105,10 @@ def estimate_support(points_cam: np.ndarray, threshold_m: float = 0.008, min_fra
         n, d = -n, -d
     dist = pts @ n + d
     inl = np.abs(dist) < threshold_m
-    return SupportPlane(n, d, float(inl.mean()), float(dist[inl].std()))
+    # the noise: a robust std (1.4826 x MAD) over a band wide enough not to truncate it
+    band = dist[np.abs(dist) < 3 * threshold_m]
+    sigma = 1.4826 * float(np.median(np.abs(band - np.median(band))))
+    return SupportPlane(n, d, float(inl.mean()), sigma)
 
 
 # --------------------------------------------------------------------------
@@ -129,6 +133,10 @@ class DepthCleaning:
         nothing.
     flying_m: a pixel with at least 3 valid neighbours (of its 8) of which at most one lies within
         ``flying_m`` of its depth is a flying pixel and is dropped.
+    noise_jump / noise_tol / noise_flying: with the flat-surface noise ``sigma`` of the image
+        known (the table plane's residual std, :func:`estimate_support`), the three thresholds
+        above become at least these multiples of it, so that noise alone (a D435 has ~2.6 mm at
+        0.5 m and ~7 mm at 0.8 m, growing with the square of the range) is not taken for edges.
     """
 
     enabled: bool | None = None
@@ -137,6 +145,9 @@ class DepthCleaning:
     jump_m: float = 0.015
     surface_tol_m: float = 0.004
     flying_m: float = 0.012
+    noise_jump: float = 6.0
+    noise_tol: float = 2.0
+    noise_flying: float = 5.0
 
     def __post_init__(self) -> None:
         for name in ("window_px",):
@@ -148,8 +159,22 @@ class DepthCleaning:
                 raise ConfigError(f"DepthCleaning.{name} must be > 0 metres")
 
 
-def clean_depth(depth_m: np.ndarray, config: DepthCleaning | None = None) -> tuple[np.ndarray, np.ndarray]:
+def cleaning_applies(depth_m: np.ndarray, config: DepthCleaning | None = None) -> bool:
+    """Whether :func:`clean_depth` with ``config`` would clean this image (see ``DepthCleaning.enabled``)."""
+    cfg = config or DepthCleaning()
+    if cfg.enabled is not None:
+        return bool(cfg.enabled)
+    z = np.asarray(depth_m)
+    valid = np.isfinite(z) & (z > 0)
+    return bool((1.0 - valid.mean()) > cfg.auto_hole_fraction)
+
+
+def clean_depth(depth_m: np.ndarray, config: DepthCleaning | None = None,
+                noise_sigma_m: float | None = None, keep: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
     """Drop mixed and flying pixels from a metric depth image.
+
+    noise_sigma_m: the image's flat-surface noise (metres), when known; it raises the thresholds
+    (see :class:`DepthCleaning`). keep: (H, W) bool of pixels never dropped (the target part's).
 
     Returns (cleaned float32 depth with the dropped pixels set to 0, (H, W) bool mask of the dropped
     pixels). Holes (0, NaN, inf) stay holes and are not counted as dropped.
@@ -159,15 +184,18 @@ def clean_depth(depth_m: np.ndarray, config: DepthCleaning | None = None) -> tup
     cfg = config or DepthCleaning()
     z = np.asarray(depth_m, dtype=np.float32)
     valid = np.isfinite(z) & (z > 0)
-    enabled = cfg.enabled if cfg.enabled is not None else (1.0 - valid.mean()) > cfg.auto_hole_fraction
-    if not enabled or not valid.any():
+    if not cleaning_applies(z, cfg) or not valid.any():
         return np.where(valid, z, 0).astype(np.float32), np.zeros(z.shape, bool)
     z = np.where(valid, z, 0).astype(np.float32)
+    sigma = float(noise_sigma_m) if noise_sigma_m is not None and np.isfinite(noise_sigma_m) else 0.0
+    jump_m = max(cfg.jump_m, cfg.noise_jump * sigma)
+    tol_m = max(cfg.surface_tol_m, cfg.noise_tol * sigma)
+    flying_m = max(cfg.flying_m, cfg.noise_flying * sigma)
     big = np.float32(1e3)
     fg = minimum_filter(np.where(valid, z, big), size=cfg.window_px, mode="nearest")
     bg = maximum_filter(z, size=cfg.window_px, mode="nearest")  # holes are 0: never the maximum of a valid window
-    jump = (bg - fg) > cfg.jump_m
-    between = jump & (z - fg > cfg.surface_tol_m) & (bg - z > cfg.surface_tol_m)
+    jump = (bg - fg) > jump_m
+    between = jump & (z - fg > tol_m) & (bg - z > tol_m)
     # flying pixels: valid neighbours (8-neighbourhood) exist but at most one agrees within flying_m
     H, W = z.shape
     pad = np.pad(z, 1, mode="constant")
@@ -179,9 +207,11 @@ def clean_depth(depth_m: np.ndarray, config: DepthCleaning | None = None) -> tup
                 nb = pad[1 + dy:1 + dy + H, 1 + dx:1 + dx + W]
                 nv = nb > 0
                 n_valid += nv
-                n_agree += nv & (np.abs(nb - z) < cfg.flying_m)
+                n_agree += nv & (np.abs(nb - z) < flying_m)
     flying = (n_valid >= 3) & (n_agree <= 1)
     dropped = valid & (between | flying)
+    if keep is not None:
+        dropped &= ~np.asarray(keep, bool)
     out = np.where(valid & ~dropped, z, 0).astype(np.float32)
     return out, dropped
 
@@ -223,3 +253,62 @@ def snap_mask(mask: np.ndarray, depth_m: np.ndarray, grow_px: int = 6, max_step_
     out = m.copy()
     out[v0:v1, u0:u1] = sub
     return out
+
+
+def complete_mask_depth(depth_m: np.ndarray, mask: np.ndarray, context: np.ndarray | None = None,
+                        ring_px: int = 6, far_m: float = 0.02, thin_fraction: float = 0.3,
+                        min_support: int = 12, min_own_fraction: float = 0.2) -> tuple[np.ndarray, np.ndarray]:
+    """Fill the depth a sensor lost on a segmented part from the surfaces around it.
+
+    A depth camera loses thin, dark or shiny parts (a wine glass's stem, a black grip): their
+    pixels are holes, or mixed pixels blended with the background behind. The part's mask (from
+    RGB) still says where it is. The depth of the valid pixels of ``context`` (the object; the
+    mask itself when None) within ``ring_px`` of the mask is fitted with a plane in (u, v)
+    (least squares, then again without residuals over 2.5 robust sigma), and that plane fills the
+    mask's holes. When more than ``thin_fraction`` of the mask is holes, or pixels farther than
+    the plane by more than ``far_m`` (blended with the background), those far pixels are
+    replaced too. Returns (depth, (H, W) bool of the filled pixels); the depth is unchanged when
+    fewer than ``min_support`` pixels support the fit, or when less than ``min_own_fraction`` of the
+    mask has depth of its own (a part the camera did not see at all is not invented).
+    """
+    from scipy.ndimage import binary_dilation
+
+    z = np.asarray(depth_m, dtype=np.float32)
+    m = np.asarray(mask, bool)
+    filled = np.zeros(z.shape, bool)
+    valid = np.isfinite(z) & (z > 0)
+    if not m.any() or (valid & m).sum() < min_own_fraction * m.sum():
+        return z, filled
+    ctx = m if context is None else (np.asarray(context, bool) | m)
+    vs, us = np.nonzero(m)
+    H, W = z.shape
+    v0, v1 = max(0, vs.min() - ring_px), min(H, vs.max() + ring_px + 1)
+    u0, u1 = max(0, us.min() - ring_px), min(W, us.max() + ring_px + 1)
+    ms, zs, oks = m[v0:v1, u0:u1], z[v0:v1, u0:u1], (valid & ctx)[v0:v1, u0:u1]
+    ring = binary_dilation(ms, iterations=int(ring_px)) & oks
+    if ring.sum() < min_support:
+        return z, filled
+    rv, ru = np.nonzero(ring)
+    A = np.c_[ru, rv, np.ones(len(ru))].astype(np.float64)
+    b = zs[ring].astype(np.float64)
+    coef, *_ = np.linalg.lstsq(A, b, rcond=None)
+    res = b - A @ coef
+    sig = 1.4826 * float(np.median(np.abs(res - np.median(res)))) + 1e-4
+    keep = np.abs(res) < 2.5 * sig
+    if keep.sum() >= min_support:
+        coef, *_ = np.linalg.lstsq(A[keep], b[keep], rcond=None)
+    mv, mu = np.nonzero(ms)
+    pred = (np.c_[mu, mv, np.ones(len(mu))] @ coef).astype(np.float32)
+    lo, hi = float(b.min()) - 0.01, float(b.max()) + 0.01
+    pred = np.clip(pred, lo, hi)
+    cur = zs[mv, mu]
+    hole = ~(np.isfinite(cur) & (cur > 0))
+    far = ~hole & (cur - pred > far_m)
+    bad = hole | far if (hole | far).mean() > thin_fraction else hole
+    if not bad.any():
+        return z, filled
+    out = z.copy()
+    sub = out[v0:v1, u0:u1]
+    sub[mv[bad], mu[bad]] = pred[bad]
+    filled[v0 + mv[bad], u0 + mu[bad]] = True
+    return out, filled

@@ -19,7 +19,16 @@ from typing import Any
 import numpy as np
 
 from . import registry
-from .cloud import DepthCleaning, SupportPlane, clean_depth, estimate_support, fit_plane_ransac, snap_mask
+from .cloud import (
+    DepthCleaning,
+    SupportPlane,
+    clean_depth,
+    cleaning_applies,
+    complete_mask_depth,
+    estimate_support,
+    fit_plane_ransac,
+    snap_mask,
+)
 from .errors import ConfigError, GraspError, InputError
 from .grasping.base import GraspContext
 from .types import GRIPPER_DEPTH_M, Affordance, Grasps, Grounding, Observation, transform_points
@@ -73,6 +82,13 @@ class PipelineConfig:
     #: ``oracle`` grounder (the renderer's exact masks), for every other grounder 6 px at 1280 px
     #: image width and in proportion for other sizes (2 px at 320)
     mask_snap_px: int | None = None
+    #: on sensor depth (where ``depth_cleaning`` applies), fill the part mask's lost depth (holes,
+    #: and pixels blended with the background on thin parts) from a plane fitted to the object's
+    #: depth around the part (see :func:`affordgrasp.cloud.complete_mask_depth`)
+    complete_part_depth: bool = True
+    #: the cleaning never drops the part mask's own pixels (a thin part is all edge: dropping its
+    #: mixed pixels would leave nothing of it)
+    keep_part_pixels: bool = True
 
     def __post_init__(self) -> None:
         for kind, name in (("reasoner", self.reasoner), ("grounder", self.grounder), ("grasp", self.grasp),
@@ -124,6 +140,8 @@ class PlanResult:
     support: SupportPlane | None = None
     #: pixels of valid depth dropped as mixed or flying pixels before the clouds were built
     depth_dropped_pixels: int = 0
+    #: part-mask pixels whose lost depth was filled from around the part
+    depth_filled_pixels: int = 0
 
     @property
     def ok(self) -> bool:
@@ -158,6 +176,7 @@ class PlanResult:
                             "inlier_fraction": float(self.support.inlier_fraction),
                             "residual_std_m": float(self.support.residual_std_m)} if self.support else {})},
             "depth_dropped_pixels": int(self.depth_dropped_pixels),
+            "depth_filled_pixels": int(self.depth_filled_pixels),
             "failure": self.failure,
             "message": self.message,
         }
@@ -269,10 +288,22 @@ class Pipeline:
             grounding = g.ground(observation, affordance, grounding_context)
             timings["ground"] = (time.perf_counter() - t0) * 1e3
         t0 = time.perf_counter()
-        depth, dropped = clean_depth(observation.depth_m, self._cleaning)
+        raw_pts = observation.points_cam()
+        # the table plane: "up" without a camera pose, and the sensor's flat-surface noise
+        needs_plane = (cfg.estimate_support and observation.T_world_camera is None) or \
+            cleaning_applies(observation.depth_m, self._cleaning)
+        support = estimate_support(raw_pts) if needs_plane else None
+        keep = grounding.part_mask if grounding is not None and cfg.keep_part_pixels else None
+        depth, dropped = clean_depth(observation.depth_m, self._cleaning,
+                                     support.residual_std_m if support is not None else None, keep=keep)
+        filled = np.zeros(depth.shape, bool)
+        if grounding is not None and cfg.complete_part_depth and cleaning_applies(observation.depth_m,
+                                                                                  self._cleaning):
+            # a sensor loses thin / dark parts (a stem, a black grip): fill them from around the part
+            depth, filled = complete_mask_depth(depth, grounding.part_mask, grounding.object_mask)
         cloud_obs = Observation(observation.rgb, depth, observation.intrinsics, observation.T_world_camera)
         valid = cloud_obs.valid_depth
-        scene_pts = cloud_obs.points_cam()
+        scene_pts = cloud_obs.points_cam() if (dropped.any() or filled.any()) else raw_pts
         snap = 0
         if grounding is not None:
             snap = cfg.mask_snap_px
@@ -285,11 +316,9 @@ class Pipeline:
         else:
             object_pts = part_pts = None
         T_support = observation.T_world_camera
-        support, support_source = None, "camera_pose" if T_support is not None else "none"
-        if T_support is None and cfg.estimate_support:
-            support = estimate_support(scene_pts)
-            if support is not None:
-                T_support, support_source = support.T_support_camera(), "plane_fit"
+        support_source = "camera_pose" if T_support is not None else "none"
+        if T_support is None and cfg.estimate_support and support is not None:
+            T_support, support_source = support.T_support_camera(), "plane_fit"
         if cfg.cloud == "scene" or grounding is None:
             target_pts = scene_cloud_without_support(scene_pts, observation.T_world_camera, cfg.workspace_world,
                                                      cfg.remove_support_plane)
@@ -301,7 +330,7 @@ class Pipeline:
 
         def _result(grasps: Grasps, failure: str | None, message: str, n: int = 0) -> PlanResult:
             return PlanResult(affordance, grounding, grasps, timings, observation, backends, failure, message, n,
-                              support_source, support, int(dropped.sum()))
+                              support_source, support, int(dropped.sum()), int(filled.sum()))
 
         if grounding is not None and cfg.cloud == "part" and len(part_pts) == 0:
             return _result(Grasps.empty(), "no_part",

@@ -42,6 +42,8 @@ def _pipeline(method: str, backends: dict[str, str], options: dict[str, Any]) ->
             overrides["grasp_options"] = options["grasp_options"]
         if options.get("selector_options"):
             overrides["selector_options"] = options["selector_options"]
+        # any other PipelineConfig field (depth_cleaning, mask_snap_px, ...) for ablations
+        overrides.update(options.get("pipeline_options") or {})
         cfg = PipelineConfig.for_method(method, **overrides)
         if cfg.cloud == "scene":  # crop the object-agnostic cloud to the workspace, as a real cell does
             from ..sim.world import WorldConfig
