@@ -29,18 +29,32 @@ from .success import LIFT_MIN_M, OTHERS_MAX_M, body_positions, judge, sample_hol
 
 @dataclass
 class ExecConfig:
-    """Execution settings (metres, seconds, newtons).
+    """Execution settings (metres, seconds, newtons). Every step budget is a duration in seconds of
+    simulated time, turned into steps with the world's ``time_step_s``.
 
-    pregrasp_m: pre-grasp distance back along the approach. transit_height_m:
-    height above the table of the waypoint above the pre-grasp. lift_m: lift
-    height. hold_s: hold duration. hold_samples: contact checks during the
-    hold. force_n: finger closing force each (Panda: 70 N continuous).
-    open_margin_m: opening beyond the grasp width on each side (full opening
-    when the width is unknown). approach_speed_m_s / lift_speed_m_s: Cartesian
-    speeds. moved_tol_m: an object pushed farther than this before closing is
-    a collision. reach_tol_m: the grasp pose must be reached within this.
-    settle_steps: steps after closing before lifting. via_ready: pass through the
-    robot's ready pose (elbow up above the workspace) before the transit.
+    pregrasp_m: pre-grasp distance back along the approach. transit_height_m: height above the
+    table of the waypoint above the pre-grasp. lift_m: lift height. hold_s: hold duration.
+    hold_samples: contact checks during the hold. force_n: finger closing force each (Panda: 70 N
+    continuous). open_margin_m: opening beyond the grasp width on each side (full opening when the
+    width is unknown). approach_speed_m_s / lift_speed_m_s / descent_speed_m_s: Cartesian speeds of
+    the approach, the lift and the straight descent from above the pre-grasp to it.
+    joint_speed_rad_s: joint-space transit speed (largest joint). moved_tol_m: an object pushed
+    farther than this before closing is a collision. reach_tol_m: the grasp pose must be reached
+    within this. settle_s: time after closing before lifting. transit_max_s: time limit of each
+    joint-space transit move. descent_max_s: time limit of the descent to the pre-grasp.
+    motion_extra_s: time allowed beyond the planned duration of the approach and of the lift for
+    the arm to converge. open_max_s / close_max_s: time limits to open / close the fingers.
+    via_ready: pass through the robot's ready pose (elbow up above the workspace) before the transit.
+    sleep_resting: objects at rest when the execution starts are put to sleep (Bullet's own
+    deactivation: a sleeping body is not simulated until an awake body - the arm, or an object it
+    moved - comes within its bounding box, then it wakes with its physics unchanged; it falls asleep
+    again only after 2 s at rest). The success test is unchanged: nothing is frozen that the robot
+    touches, and nothing attaches the object. The objects at rest are put to sleep again before the
+    approach and before the hold. transit_solver_iterations: solver iterations while the hand moves
+    in free space (up to the pre-grasp; None = ``solver_iterations``). solver_iterations,
+    solver_residual_threshold: the constraint solver's settings during the execution (None = the
+    world's; restored afterwards). time_step_s: the physics step during the execution (None = the
+    world's ``time_step_s``; restored afterwards).
     """
 
     pregrasp_m: float = 0.10
@@ -52,16 +66,75 @@ class ExecConfig:
     open_margin_m: float = 0.012
     approach_speed_m_s: float = 0.15
     lift_speed_m_s: float = 0.15
+    descent_speed_m_s: float = 0.3
+    joint_speed_rad_s: float = 1.5
     moved_tol_m: float = 0.02
     reach_tol_m: float = 0.015
-    settle_steps: int = 60
+    settle_s: float = 0.25
+    transit_max_s: float = 2.5
+    descent_max_s: float = 1.0
+    motion_extra_s: float = 0.5
+    open_max_s: float = 0.5
+    close_max_s: float = 1.0
     via_ready: bool = True
+    sleep_resting: bool = False
+    transit_solver_iterations: int | None = None
+    solver_iterations: int | None = None
+    solver_residual_threshold: float | None = None
+    time_step_s: float | None = None
     lift_min_m: float = LIFT_MIN_M
     others_max_m: float = OTHERS_MAX_M
 
     def __post_init__(self) -> None:
         if self.force_n <= 0 or self.hold_s < 0 or self.lift_m <= 0 or int(self.hold_samples) < 1:
             raise InputError("ExecConfig: force_n and lift_m must be > 0, hold_s >= 0, hold_samples >= 1")
+        for name in ("approach_speed_m_s", "lift_speed_m_s", "descent_speed_m_s", "joint_speed_rad_s",
+                     "transit_max_s", "descent_max_s", "close_max_s", "open_max_s"):
+            if not getattr(self, name) > 0:
+                raise InputError(f"ExecConfig.{name} must be > 0, got {getattr(self, name)!r}")
+        for name in ("settle_s", "motion_extra_s"):
+            if not getattr(self, name) >= 0:
+                raise InputError(f"ExecConfig.{name} must be >= 0, got {getattr(self, name)!r}")
+        for name in ("transit_solver_iterations", "solver_iterations"):
+            if getattr(self, name) is not None and int(getattr(self, name)) < 1:
+                raise InputError(f"ExecConfig.{name} must be >= 1 or None")
+        if self.time_step_s is not None and not 0 < self.time_step_s <= 0.05:
+            raise InputError(f"ExecConfig.time_step_s must be in (0, 0.05] seconds or None, got {self.time_step_s!r}")
+        if self.solver_residual_threshold is not None and not self.solver_residual_threshold >= 0:
+            raise InputError("ExecConfig.solver_residual_threshold must be >= 0 or None")
+
+    @classmethod
+    def named(cls, name: str, **overrides) -> ExecConfig:
+        """The execution profile ``name`` (a key of :data:`EXEC_PROFILES`), with ``overrides``."""
+        if name not in EXEC_PROFILES:
+            raise InputError(f"unknown execution profile {name!r}; choose one of: {', '.join(EXEC_PROFILES)}")
+        return cls(**{**EXEC_PROFILES[name], **overrides})
+
+
+#: Named execution profiles (ExecConfig field overrides). ``legacy``: the execution the benchmark
+#: ran before the speed work (every object simulated at every step, 50 solver iterations run to the
+#: end). ``fast``: objects at rest sleep until the arm comes near them, and the solver stops once
+#: converged (residual 1e-5) within 20 iterations; same motions, same 240 Hz step, same 2 s hold,
+#: same success test.
+EXEC_PROFILES: dict[str, dict] = {
+    "legacy": {},
+    "fast": {"sleep_resting": True, "solver_residual_threshold": 1e-5, "solver_iterations": 20},
+}
+
+
+def _sleep_resting(client: int, bodies, lin_m_s: float, ang_rad_s: float) -> list[int]:
+    """Put to sleep the bodies slower than ``lin_m_s`` and ``ang_rad_s``; returns them. They may
+    sleep again (after Bullet's 2 s at rest) once below the same speeds."""
+    asleep = []
+    thr = float(lin_m_s) ** 2 + float(ang_rad_s) ** 2  # Bullet's multibody test: |v|^2 + |w|^2
+    for b in bodies:
+        v, w = p.getBaseVelocity(int(b), physicsClientId=client)
+        if np.linalg.norm(v) <= lin_m_s and np.linalg.norm(w) <= ang_rad_s:
+            p.changeDynamics(int(b), -1, sleepThreshold=thr, activationState=p.ACTIVATION_STATE_ENABLE_SLEEPING,
+                             physicsClientId=client)
+            p.changeDynamics(int(b), -1, activationState=p.ACTIVATION_STATE_SLEEP, physicsClientId=client)
+            asleep.append(int(b))
+    return asleep
 
 
 def _translate(T: np.ndarray, d_world: np.ndarray) -> np.ndarray:
@@ -229,19 +302,44 @@ def make_reachable(scene, T_world_camera: np.ndarray, pregrasp_m: float = 0.10,
 
 
 def execute_grasp(scene, T_world_grasp: np.ndarray, width_m: float | None = None,
-                  config: ExecConfig | None = None, on_frame: Callable[[], None] | None = None) -> Outcome:
+                  config: ExecConfig | str | None = None, on_frame: Callable[[], None] | None = None) -> Outcome:
     """Run the grasp ``T_world_grasp`` (4x4, our gripper convention) in ``scene``.
 
     width_m: expected object width between the fingers (metres), or None to
-    open fully. on_frame: optional callback called at phase ends and during
-    the hold (e.g. to record frames). Returns an :class:`Outcome`;
+    open fully. config: an :class:`ExecConfig` or the name of one of
+    :data:`EXEC_PROFILES`. on_frame: optional callback called at phase ends and
+    during the hold (e.g. to record frames). Returns an :class:`Outcome`;
     ``details`` holds the phase reached, displacements and ``held_object``
     (the category the fingers hold at the end, or None).
     """
-    cfg = config or ExecConfig()
+    cfg = ExecConfig.named(config) if isinstance(config, str) else (config or ExecConfig())
     T = np.asarray(T_world_grasp, dtype=float)
     if T.shape != (4, 4) or not np.all(np.isfinite(T)):
         raise InputError("execute_grasp: T_world_grasp must be a finite 4x4 matrix")
+    world = scene.world
+    wc = world.config
+    iters = int(wc.solver_iterations if cfg.solver_iterations is None else cfg.solver_iterations)
+    resid = float(wc.solver_residual_threshold if cfg.solver_residual_threshold is None
+                  else cfg.solver_residual_threshold)
+    dt = float(wc.time_step_s if cfg.time_step_s is None else cfg.time_step_s)
+    base = (int(wc.solver_iterations), float(wc.solver_residual_threshold), float(wc.time_step_s))
+    changed = (iters, resid, dt) != base
+    robot_dt = world.robot.time_step_s
+    if changed:
+        p.setPhysicsEngineParameter(numSolverIterations=iters, solverResidualThreshold=resid, fixedTimeStep=dt,
+                                    physicsClientId=world.client)
+        world.robot.time_step_s = dt
+    try:
+        return _execute(scene, T, width_m, cfg, on_frame, iters)
+    finally:
+        if changed:
+            p.setPhysicsEngineParameter(numSolverIterations=base[0], solverResidualThreshold=base[1],
+                                        fixedTimeStep=base[2], physicsClientId=world.client)
+            world.robot.time_step_s = robot_dt
+
+
+def _execute(scene, T: np.ndarray, width_m: float | None, cfg: ExecConfig,
+             on_frame: Callable[[], None] | None, iters: int) -> Outcome:
     world = scene.world
     robot = world.robot
     client = world.client
@@ -282,25 +380,39 @@ def execute_grasp(scene, T_world_grasp: np.ndarray, width_m: float | None = None
 
     opening = GRIPPER_MAX_WIDTH_M if width_m is None or not np.isfinite(width_m) else \
         float(np.clip(width_m + 2 * cfg.open_margin_m, 0.0, GRIPPER_MAX_WIDTH_M))
-    robot.open_gripper(opening)
+    wc = world.config
+
+    def rest():
+        if cfg.sleep_resting:
+            _sleep_resting(client, all_ids, wc.settle_lin_speed_m_s, wc.settle_ang_speed_rad_s)
+
+    rest()
+    robot.open_gripper(opening, max_time_s=cfg.open_max_s)
     # transit: joint-space to above the pre-grasp (or straight to it), then straight down to it
     details["phase"] = "transit"
-    # via the ready pose (elbow up, hand down above the workspace) so that the arm does not sweep
-    # low through the scene on its way from the parked pose
-    if cfg.via_ready:
-        robot.move_joints(READY_JOINTS, max_steps=600)
-    if q_above is not None:
-        robot.move_joints(q_above, max_steps=600)
-        robot.move_to(T_pre, max_steps=240, linear=True, speed_m_s=0.3)
-    else:
-        robot.move_joints(q_pre, max_steps=600)
+    if cfg.transit_solver_iterations is not None:
+        p.setPhysicsEngineParameter(numSolverIterations=int(cfg.transit_solver_iterations), physicsClientId=client)
+    try:
+        # via the ready pose (elbow up, hand down above the workspace) so that the arm does not sweep
+        # low through the scene on its way from the parked pose
+        if cfg.via_ready:
+            robot.move_joints(READY_JOINTS, max_time_s=cfg.transit_max_s, speed_rad_s=cfg.joint_speed_rad_s)
+        if q_above is not None:
+            robot.move_joints(q_above, max_time_s=cfg.transit_max_s, speed_rad_s=cfg.joint_speed_rad_s)
+            robot.move_to(T_pre, max_time_s=cfg.descent_max_s, linear=True, speed_m_s=cfg.descent_speed_m_s)
+        else:
+            robot.move_joints(q_pre, max_time_s=cfg.transit_max_s, speed_rad_s=cfg.joint_speed_rad_s)
+    finally:
+        if cfg.transit_solver_iterations is not None:
+            p.setPhysicsEngineParameter(numSolverIterations=iters, physicsClientId=client)
     frame()
     disp = moved()
     if max(disp.values()) > cfg.moved_tol_m:
         return fail("collision", phase="transit", moved_m={int(b): round(v, 4) for b, v in disp.items() if v > 0.005})
     # approach
     details["phase"] = "approach"
-    ok = robot.move_to(T, max_steps=int(cfg.pregrasp_m / cfg.approach_speed_m_s * 240) + 120, linear=True,
+    rest()
+    ok = robot.move_to(T, max_time_s=cfg.pregrasp_m / cfg.approach_speed_m_s + cfg.motion_extra_s, linear=True,
                        speed_m_s=cfg.approach_speed_m_s, pos_tol_m=cfg.reach_tol_m)
     frame()
     disp = moved()
@@ -314,18 +426,20 @@ def execute_grasp(scene, T_world_grasp: np.ndarray, width_m: float | None = None
         return fail("collision", phase="approach", blocked=True)
     # close by force, let the contacts settle
     details["phase"] = "close"
-    details["closed_width_m"] = round(robot.close_gripper(cfg.force_n, max_steps=240), 4)
-    for _ in range(int(cfg.settle_steps)):
-        p.stepSimulation(physicsClientId=client)
+    details["closed_width_m"] = round(robot.close_gripper(cfg.force_n, max_time_s=cfg.close_max_s), 4)
+    if cfg.settle_s > 0:
+        for _ in range(robot.steps_for(cfg.settle_s)):
+            p.stepSimulation(physicsClientId=client)
     frame()
     # lift straight up, keeping the orientation
     details["phase"] = "lift"
     T_lift = _translate(robot.T_world_grasp(), np.array([0.0, 0.0, cfg.lift_m]))
-    robot.move_to(T_lift, max_steps=int(cfg.lift_m / cfg.lift_speed_m_s * 240) + 120, linear=True,
+    robot.move_to(T_lift, max_time_s=cfg.lift_m / cfg.lift_speed_m_s + cfg.motion_extra_s, linear=True,
                   speed_m_s=cfg.lift_speed_m_s)
     frame()
     # hold, sampling the contacts at evenly spaced instants (the last at the end)
     details["phase"] = "hold"
+    rest()
     n_hold = round(cfg.hold_s / robot.time_step_s)
     n_s = int(cfg.hold_samples)
     marks = {round(n_hold * (k + 1) / n_s) for k in range(n_s)}

@@ -197,13 +197,20 @@ class PandaRobot:
         return dp, ang
 
     # ---------------------------------------------------------------- motion
+    def steps_for(self, duration_s: float) -> int:
+        """Number of simulation steps (>= 1) that last ``duration_s`` seconds at ``time_step_s``."""
+        return max(1, int(round(float(duration_s) / self.time_step_s)))
+
     def move_joints(self, q_goal: np.ndarray, max_steps: int = 480, tol_rad: float = 0.01,
-                    speed_rad_s: float = 1.5) -> bool:
+                    speed_rad_s: float = 1.5, max_time_s: float | None = None) -> bool:
         """Drive the arm to ``q_goal`` along a joint-space straight line, stepping the world.
 
         The motor targets advance at most ``speed_rad_s`` per second on the
         largest joint move; True when every joint is within ``tol_rad``.
+        ``max_time_s`` (seconds of simulated time), when given, replaces ``max_steps``.
         """
+        if max_time_s is not None:
+            max_steps = self.steps_for(max_time_s)
         q_goal = np.clip(np.asarray(q_goal, dtype=float).reshape(7), self.lower, self.upper)
         q0 = self.joint_positions()
         n_interp = max(1, int(np.ceil(np.max(np.abs(q_goal - q0)) / (speed_rad_s * self.time_step_s))))
@@ -224,7 +231,8 @@ class PandaRobot:
         return bool(np.max(np.abs(self.joint_positions() - q_goal)) < tol_rad)
 
     def move_to(self, T_world_grasp: np.ndarray, max_steps: int = 480, linear: bool = False,
-                pos_tol_m: float = 0.01, speed_m_s: float = 0.25) -> bool:
+                pos_tol_m: float = 0.01, speed_m_s: float = 0.25, max_time_s: float | None = None,
+                joint_speed_rad_s: float = 1.5) -> bool:
         """Move the gripper to ``T_world_grasp`` (our convention) under position control.
 
         ``linear=False``: IK once, then a joint-space straight line.
@@ -232,8 +240,12 @@ class PandaRobot:
         orientation slerped) at ``speed_m_s``, IK per waypoint seeded from the
         previous one - use it for approach and lift. Returns True when the
         gripper ends within ``pos_tol_m`` of the target; False when IK fails
-        (nothing moves) or the target is not reached within ``max_steps``.
+        (nothing moves) or the target is not reached within ``max_steps``
+        (or ``max_time_s`` seconds of simulated time, when given).
+        ``joint_speed_rad_s``: joint speed of the ``linear=False`` motion.
         """
+        if max_time_s is not None:
+            max_steps = self.steps_for(max_time_s)
         T_goal = np.asarray(T_world_grasp, dtype=float)
         if not linear:
             q = self.solve_ik(T_goal, seed=self.joint_positions())
@@ -241,7 +253,7 @@ class PandaRobot:
                 q = self.solve_ik(T_goal)
             if q is None:
                 return False
-            self.move_joints(q, max_steps=max_steps)
+            self.move_joints(q, max_steps=max_steps, speed_rad_s=joint_speed_rad_s)
         else:
             from scipy.spatial.transform import Rotation, Slerp
 
@@ -284,8 +296,12 @@ class PandaRobot:
         """Current opening between the fingers (metres, 0..0.08)."""
         return float(sum(s[0] for s in p.getJointStates(self.body_id, FINGER_JOINTS, physicsClientId=self.client)))
 
-    def open_gripper(self, width_m: float = GRIPPER_MAX_WIDTH_M, max_steps: int = 120) -> None:
-        """Open the fingers to ``width_m`` (metres), stepping until they get there."""
+    def open_gripper(self, width_m: float = GRIPPER_MAX_WIDTH_M, max_steps: int = 120,
+                     max_time_s: float | None = None) -> None:
+        """Open the fingers to ``width_m`` (metres), stepping until they get there (at most
+        ``max_steps``, or ``max_time_s`` seconds of simulated time when given)."""
+        if max_time_s is not None:
+            max_steps = self.steps_for(max_time_s)
         width_m = float(np.clip(width_m, 0.0, GRIPPER_MAX_WIDTH_M))
         self._finger_target = width_m / 2
         self._finger_force = self.finger_force_n
@@ -295,8 +311,16 @@ class PandaRobot:
                 break
             self._step()
 
-    def close_gripper(self, force_n: float = 20.0, max_steps: int = 240) -> float:
-        """Close both fingers with at most ``force_n`` each, until they stop; returns the opening (m)."""
+    def close_gripper(self, force_n: float = 20.0, max_steps: int = 240, max_time_s: float | None = None,
+                      still_s: float | None = None) -> float:
+        """Close both fingers with at most ``force_n`` each, until they stop; returns the opening (m).
+
+        Stops after ``max_steps`` (or ``max_time_s`` seconds of simulated time when given), or when
+        the opening has not changed by 20 um for 10 steps (``still_s`` seconds when given).
+        """
+        if max_time_s is not None:
+            max_steps = self.steps_for(max_time_s)
+        still_steps = 10 if still_s is None else self.steps_for(still_s)
         self._finger_target = 0.0
         self._finger_force = float(force_n)
         self._hold()
@@ -307,6 +331,6 @@ class PandaRobot:
             w = self.gripper_width()
             still = still + 1 if abs(w - prev) < 2e-5 else 0
             prev = w
-            if still >= 10 or w < 5e-4:
+            if still >= still_steps or w < 5e-4:
                 break
         return self.gripper_width()

@@ -29,6 +29,8 @@ class WorldConfig:
 
     time_step_s: physics step (seconds). gravity: world z gravity (m/s^2).
     solver_iterations: constraint solver iterations per step.
+    solver_residual_threshold: the solver stops iterating early once its least-squares residual
+        (sum of squared impulse changes, (N s)^2) is below this (Bullet's default, 1e-7).
     image_width, image_height: rendered image size (pixels).
     hfov_deg: camera horizontal field of view (degrees).
     sensor: depth-sensor profile applied to every rendered depth image, a name of
@@ -47,6 +49,7 @@ class WorldConfig:
     time_step_s: float = 1.0 / 240.0
     gravity: float = -9.81
     solver_iterations: int = 50
+    solver_residual_threshold: float = 1e-7
     image_width: int = 640
     image_height: int = 480
     hfov_deg: float = 70.0
@@ -74,6 +77,8 @@ class WorldConfig:
                 raise ConfigError(f"WorldConfig.{name} must be an integer in [16, 4096] pixels, got {v!r}")
         if int(self.solver_iterations) < 1:
             raise ConfigError("WorldConfig.solver_iterations must be >= 1")
+        if not self.solver_residual_threshold >= 0:
+            raise ConfigError("WorldConfig.solver_residual_threshold must be >= 0")
         if int(self.settle_max_steps) < 1:
             raise ConfigError("WorldConfig.settle_max_steps must be >= 1")
         (x0, x1), (y0, y1) = self.workspace_xy
@@ -100,6 +105,7 @@ class World:
         try:
             p.resetSimulation(physicsClientId=self.client)
             p.setPhysicsEngineParameter(fixedTimeStep=c.time_step_s, numSolverIterations=int(c.solver_iterations),
+                                        solverResidualThreshold=float(c.solver_residual_threshold),
                                         deterministicOverlappingPairs=1, physicsClientId=self.client)
             p.setGravity(0.0, 0.0, c.gravity, physicsClientId=self.client)
             self.table_z: float = float(c.table_z)
