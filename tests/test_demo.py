@@ -12,9 +12,8 @@ pytestmark = pytest.mark.slow
 
 def test_demo_runs_offline_and_writes_pictures(tmp_path, capsys):
     out = tmp_path / "demo"
-    # perfect depth: with the default realsense sensor the seed-0 cup grasp slips until grasping copes with
-    # real depth (issue 13, items 2-3); then drop --sensor clean here
-    rc = main(["demo", "--sensor", "clean", "--out", str(out)])
+    # the embedded defaults: a cluttered scene seen by the simulated RealSense (noise, holes, ramps)
+    rc = main(["demo", "--out", str(out)])
     text = capsys.readouterr().out
     assert rc == 0, text
     assert "object: cup" in text and "part: handle" in text and "outcome: SUCCESS" in text
@@ -23,7 +22,7 @@ def test_demo_runs_offline_and_writes_pictures(tmp_path, capsys):
     gif = Image.open(out / "execution.gif")
     assert gif.n_frames >= 10
     doc = json.loads((out / "outcome.json").read_text())
-    assert doc["backends"]["grounder"] == "oracle" and doc["scene"]["sensor"] == "clean"
+    assert doc["backends"]["grounder"] == "oracle" and doc["scene"]["sensor"] == "realsense"
     o = doc["outcome"]
     assert o["success"] and o["lifted"] and o["both_fingers_contact"] and o["on_part"]
     grasp = json.loads((out / "grasp.json").read_text())

@@ -35,7 +35,7 @@ from .types import GRIPPER_DEPTH_M, Affordance, Grasps, Grounding, Observation, 
 
 CLOUD_SOURCES = ("part", "object", "scene")
 
-#: The benchmark's methods (PROTOCOL.md) as pipeline presets.
+#: The benchmark's methods (docs/PROTOCOL.md section 5) as pipeline presets.
 METHODS: dict[str, dict[str, Any]] = {
     # object-agnostic: whole scene cloud, highest score (the paper's GraspNet baseline role)
     "graspnet": {"cloud": "scene", "selector": "top_score", "use_reasoner": False},
@@ -43,9 +43,9 @@ METHODS: dict[str, dict[str, Any]] = {
     "thinkgrasp": {"cloud": "object", "selector": "grid"},
     # the paper: part mask -> masked cloud -> generator -> argmax score / distance to part centroid
     "affordgrasp": {"cloud": "part", "selector": "paper"},
-    # ours: grasps on the part cloud with the whole object as context (gravity torque in the generator's
-    # score, clearance from the other parts), both contacts on the part and neither finger pad on
-    # another part, reachability checked before choosing
+    # ours: grasps on the part cloud with the whole object as context, both contacts on the part and
+    # neither finger pad on another part, reachability checked before choosing (the generator's
+    # gravity-torque term is used by every method that has an object cloud)
     "ours": {"cloud": "part", "selector": "ours"},
 }
 
@@ -160,7 +160,7 @@ class PlanResult:
         return self.observation.T_world_camera @ self.grasps.poses[0]
 
     def to_json(self) -> dict[str, Any]:
-        """The ``grasp.json`` document (DESIGN.md)."""
+        """The ``grasp.json`` document (docs/DESIGN.md section 6)."""
         doc: dict[str, Any] = {
             "affordance": self.affordance.to_dict() if self.affordance else None,
             "backends": self.backends,

@@ -33,7 +33,7 @@ from .spec import EpisodeSpec
 
 DEFAULT_EPISODE_FN = "affordgrasp.bench.episode:run_episode"
 
-#: Fields every episode record has (PROTOCOL.md / DESIGN.md ``bench``), with their defaults.
+#: Fields every episode record has (docs/PROTOCOL.md section 8), with their defaults.
 RECORD_DEFAULTS: dict[str, Any] = {
     "instruction": None,
     "success": False,
