@@ -8,14 +8,14 @@ from affordgrasp import registry
 from affordgrasp.errors import ConfigError, InputError
 from affordgrasp.grasping.antipodal import AntipodalGenerator, estimate_table_height, fill_occluded
 from affordgrasp.grasping.base import GraspContext
-from affordgrasp.grasping.bench_grasp import (
+from affordgrasp.grasping.collision import PANDA_HAND
+from affordgrasp.grasping.normals import estimate_normals, voxel_downsample
+from affordgrasp.grasping.synthetic import (
     default_intrinsics,
     look_at_camera,
     mug_meshes,
     render_meshes,
 )
-from affordgrasp.grasping.collision import PANDA_HAND
-from affordgrasp.grasping.normals import estimate_normals, voxel_downsample
 from affordgrasp.types import GRIPPER_MAX_WIDTH_M, invert_transform, transform_points
 
 T_WC = look_at_camera([0.0, -0.45, 0.55], [0.0, 0.0, 0.0])

@@ -14,7 +14,7 @@ import sys
 
 from .errors import AffordGraspError
 
-COMMANDS = ["objects", "scene", "reason", "plan", "demo", "bench", "serve"]
+COMMANDS = ["objects", "scene", "reason", "plan", "demo", "bench", "serve", "perf"]
 
 
 def _load(name: str):

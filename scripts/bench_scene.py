@@ -1,6 +1,7 @@
-"""Wall time to build + settle + render one clutter scene (not a test).
+"""Wall time to build + settle + render one clutter scene (a script, not a test; ``affordgrasp perf``
+reports scene and render p50 / p95 of whole episodes).
 
-    python -m affordgrasp.sim.bench_scene [--seeds 10] [--object mug] [--width 640 --height 480]
+    python scripts/bench_scene.py [--seeds 10] [--object mug] [--width 640 --height 480]
 
 Prints the median over the seeds of the total and of each phase: build (new
 World with table, robot and camera, plus the objects' placement), settle
@@ -22,8 +23,8 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--height", type=int, default=480, help="image height (pixels)")
     args = ap.parse_args(argv)
 
-    from . import scenes
-    from .world import WorldConfig
+    from affordgrasp.sim import scenes
+    from affordgrasp.sim.world import WorldConfig
 
     cfg = WorldConfig(image_width=args.width, image_height=args.height)
     rows = []

@@ -1,27 +1,17 @@
-"""Timing benchmark of the grasp generators, and synthetic RGB-D scenes for tests.
+"""Synthetic RGB-D scenes for tests: trimesh shapes point-splatted into a depth image with exact masks.
 
-    python -m affordgrasp.grasping.bench_grasp --scenes 10
-
-On the same 640x480 clutter observations (the simulator's when available,
-else synthetic ones) times ``antipodal`` propose + ``paper`` select and
-``contact_graspnet`` propose (skipped with a note when its extra is not
-installed), and prints p50 / p95 of each and their ratio.
+:func:`render_meshes` renders meshes above a table plane; :func:`synthetic_clutter` builds a mug
+among boxes and cylinders; :func:`look_at_camera` and :func:`default_intrinsics` give a camera.
 """
 
 from __future__ import annotations
 
-import argparse
-import sys
-import time
 from dataclasses import dataclass
 
 import numpy as np
 
-from ..types import CameraIntrinsics, Grounding, Observation
+from ..types import CameraIntrinsics, Observation
 
-# --------------------------------------------------------------------------
-# synthetic scenes (point-splat z-buffer of trimesh shapes)
-# --------------------------------------------------------------------------
 
 def look_at_camera(eye, target, up=(0.0, 0.0, 1.0)) -> np.ndarray:
     """T_world_camera of an OpenCV camera at ``eye`` looking at ``target`` (world z up)."""
@@ -69,7 +59,7 @@ def render_meshes(parts: list[tuple[int, str, object]], T_world_camera: np.ndarr
     gx, gy = np.meshgrid(np.linspace(-table_half_m, table_half_m, n), np.linspace(-table_half_m, table_half_m, n))
     pts_list.append(np.stack([gx.ravel(), gy.ravel(), np.full(gx.size, table_z)], axis=1))
     lab_list.append(np.zeros(gx.size, int))
-    for k, (inst, part, mesh) in enumerate(parts):
+    for k, (_inst, _part, mesh) in enumerate(parts):
         count = int(max(2000, mesh.area * density_per_m2))
         samp, _ = trimesh.sample.sample_surface(mesh, count, seed=int(rng.integers(1 << 30)))
         pts_list.append(np.asarray(samp))
@@ -152,87 +142,3 @@ def synthetic_clutter(seed: int, intrinsics: CameraIntrinsics | None = None) -> 
             m.apply_translation([xy[0], xy[1], h / 2])
         parts.append((k + 2, "body", m))
     return render_meshes(parts, T_wc, intr, seed=seed), 1, "handle"
-
-
-# --------------------------------------------------------------------------
-# benchmark
-# --------------------------------------------------------------------------
-
-def _observations(n: int, seed0: int):
-    """Yield (observation, part_mask, object_mask, note) for n 640x480 clutter scenes."""
-    try:
-        from ..sim.scenes import make_scene
-        have_sim = True
-    except ImportError:  # the simulator module may not exist yet
-        have_sim = False
-    cats = ["cup", "spoon", "hammer", "bowl", "screwdriver", "scissors", "wine glass"]
-    for k in range(n):
-        if have_sim:
-            from ..sim.scenes import make_scene
-
-            scene = make_scene("clutter", cats[k % len(cats)], seed0 + k)
-            try:
-                r = scene.render()
-                t = scene.target
-                part = r.part_masks[(t.instance_id, t.task_part)]
-                obj = r.instance_mask == t.instance_id
-                yield r.observation, part, obj, "simulated clutter (sim.scenes)"
-            finally:
-                close = getattr(scene, "close", None) or getattr(scene.world, "close", None)
-                if close is not None:
-                    close()
-        else:
-            sc, tid, part = synthetic_clutter(seed0 + k)
-            yield sc.observation, sc.part_masks[(tid, part)], sc.instance_mask == tid, "synthetic clutter"
-
-
-def main(argv: list[str] | None = None) -> int:
-    ap = argparse.ArgumentParser(prog="python -m affordgrasp.grasping.bench_grasp", description=__doc__,
-                                 formatter_class=argparse.RawDescriptionHelpFormatter)
-    ap.add_argument("--scenes", type=int, default=10, help="number of 640x480 clutter observations")
-    ap.add_argument("--seed", type=int, default=0, help="first scene seed")
-    ap.add_argument("--no-cgn", action="store_true", help="skip contact_graspnet")
-    args = ap.parse_args(argv)
-
-    from .. import registry
-    from .base import GraspContext
-
-    gen = registry.create("grasp", "antipodal")
-    sel = registry.create("selector", "paper")
-    cgn, cgn_note = None, ""
-    if not args.no_cgn:
-        try:
-            cgn = registry.create("grasp", "contact_graspnet")
-        except Exception as e:  # noqa: BLE001 - missing module or extra: skip with a note
-            cgn_note = f"contact_graspnet skipped: {type(e).__name__}: {e}"
-    t_ap, t_cgn, n_grasps, note = [], [], [], ""
-    for obs, part, obj, note in _observations(args.scenes, args.seed):
-        ctx = GraspContext(points_cam=obs.points_cam(part), scene_points_cam=obs.points_cam(),
-                           T_world_camera=obs.T_world_camera, object_points_cam=obs.points_cam(obj))
-        grounding = Grounding(Grounding.box_from_mask(obj), obj, part)
-        t0 = time.perf_counter()
-        g = gen.propose(ctx)
-        chosen = sel.select(g, grounding, obs, ctx)
-        t_ap.append(1000 * (time.perf_counter() - t0))
-        n_grasps.append(len(chosen))
-        if cgn is not None:
-            t0 = time.perf_counter()
-            try:
-                cgn.propose(ctx)
-                t_cgn.append(1000 * (time.perf_counter() - t0))
-            except Exception as e:  # noqa: BLE001 - report and go on without it
-                cgn_note = f"contact_graspnet failed: {type(e).__name__}: {e}"
-                cgn = None
-    print(f"observations: {len(t_ap)} x 640x480 ({note})")
-    print(f"antipodal propose+select: p50 {np.median(t_ap):.1f} ms, p95 {np.percentile(t_ap, 95):.1f} ms, "
-          f"grasps per scene p50 {int(np.median(n_grasps))}")
-    if t_cgn:
-        print(f"contact_graspnet propose: p50 {np.median(t_cgn):.1f} ms, p95 {np.percentile(t_cgn, 95):.1f} ms")
-        print(f"ratio contact_graspnet / antipodal (p50): {np.median(t_cgn) / np.median(t_ap):.1f}x")
-    if cgn_note:
-        print(cgn_note)
-    return 0
-
-
-if __name__ == "__main__":
-    sys.exit(main())
