@@ -11,7 +11,8 @@ episode's own execution); then the same scene is rebuilt from its seed and the
 same grasp is executed with each ``--candidates`` profile - no re-planning.
 A profile is a name of ``affordgrasp.sim.execution.EXEC_PROFILES`` or a JSON
 object of ``ExecConfig`` fields. With ``--grasps`` the grasps come from an
-earlier run's ``equivalence.jsonl`` and nothing is planned at all.
+earlier run's ``equivalence.jsonl`` and nothing is planned at all (the reference
+outcome recorded there is reused when it was made with the same ``--reference``).
 
 Every ``--determinism-every``-th episode is also re-executed with the reference
 profile on a rebuilt scene: it must give the very same outcome (else the
@@ -116,8 +117,8 @@ def _work(job: dict) -> dict:
     else:
         captured["T"] = np.asarray(job["grasp"]["T_world_grasp"], float)
         captured["width"] = job["grasp"]["width_m"]
-        captured["ref"] = _execute_fresh(job["setting"], job["object"], job["seed"], wcfg, captured["T"],
-                                         captured["width"], ref_cfg)
+        captured["ref"] = job.get("reference_outcome") or _execute_fresh(
+            job["setting"], job["object"], job["seed"], wcfg, captured["T"], captured["width"], ref_cfg)
     row["executed"] = True
     row["grasp"] = {"T_world_grasp": captured["T"].tolist(), "width_m": captured["width"]}
     row["profiles"] = {ref_name: captured["ref"]}
@@ -160,8 +161,12 @@ def main(argv: list[str] | None = None) -> int:
     if args.grasps:
         for line in Path(args.grasps).read_text().splitlines():
             r = json.loads(line)
-            jobs.append({k: r[k] for k in ("method", "setting", "object", "seed")} | {"grasp": r.get("grasp"),
-                                                                                        "planned": True})
+            job = {k: r[k] for k in ("method", "setting", "object", "seed")} | {"grasp": r.get("grasp"),
+                                                                                 "planned": True}
+            ref = (r.get("profiles") or {}).get(args.reference)
+            if ref is not None:  # the reference outcome is deterministic: reuse it (still spot-checked)
+                job["reference_outcome"] = ref
+            jobs.append(job)
     else:
         for method in args.methods.split(","):
             for setting in args.settings.split(","):

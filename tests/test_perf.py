@@ -25,7 +25,8 @@ def _screwdriver_handle_grasp(scene):
 def test_exec_profiles_are_named_and_checked():
     from affordgrasp.sim.execution import EXEC_PROFILES, ExecConfig
 
-    assert {"legacy", "fast"} <= set(EXEC_PROFILES)
+    assert {"legacy", "fast", "fast20"} <= set(EXEC_PROFILES)
+    assert ExecConfig() == ExecConfig.named("fast")  # the default
     legacy = ExecConfig.named("legacy")
     assert not legacy.sleep_resting and legacy.solver_iterations is None
     assert legacy.solver_residual_threshold is None and legacy.time_step_s is None

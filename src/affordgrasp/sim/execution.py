@@ -50,11 +50,13 @@ class ExecConfig:
     moved - comes within its bounding box, then it wakes with its physics unchanged; it falls asleep
     again only after 2 s at rest). The success test is unchanged: nothing is frozen that the robot
     touches, and nothing attaches the object. The objects at rest are put to sleep again before the
-    approach and before the hold. transit_solver_iterations: solver iterations while the hand moves
-    in free space (up to the pre-grasp; None = ``solver_iterations``). solver_iterations,
+    approach and before the hold. transit_solver_iterations: solver iterations while the hand
+    moves in free space (up to the pre-grasp; None = ``solver_iterations``). solver_iterations,
     solver_residual_threshold: the constraint solver's settings during the execution (None = the
-    world's; restored afterwards). time_step_s: the physics step during the execution (None = the
-    world's ``time_step_s``; restored afterwards).
+    world's; restored afterwards; the solver stops early once its residual, (N s)^2, is below the
+    threshold). time_step_s: the physics step during the execution (None = the world's
+    ``time_step_s``; restored afterwards). The defaults are the ``fast`` profile
+    (:data:`EXEC_PROFILES`).
     """
 
     pregrasp_m: float = 0.10
@@ -77,10 +79,10 @@ class ExecConfig:
     open_max_s: float = 0.5
     close_max_s: float = 1.0
     via_ready: bool = True
-    sleep_resting: bool = False
+    sleep_resting: bool = True
     transit_solver_iterations: int | None = None
     solver_iterations: int | None = None
-    solver_residual_threshold: float | None = None
+    solver_residual_threshold: float | None = 1e-4
     time_step_s: float | None = None
     lift_min_m: float = LIFT_MIN_M
     others_max_m: float = OTHERS_MAX_M
@@ -111,14 +113,19 @@ class ExecConfig:
         return cls(**{**EXEC_PROFILES[name], **overrides})
 
 
-#: Named execution profiles (ExecConfig field overrides). ``legacy``: the execution the benchmark
-#: ran before the speed work (every object simulated at every step, 50 solver iterations run to the
-#: end). ``fast``: objects at rest sleep until the arm comes near them, and the solver stops once
-#: converged (residual 1e-5) within 20 iterations; same motions, same 240 Hz step, same 2 s hold,
-#: same success test.
+#: Named execution profiles (ExecConfig field overrides of the defaults). ``fast`` (the default):
+#: objects at rest sleep until the arm comes near them, and the solver stops iterating once its
+#: residual is under 1e-4 (at most the world's 50 iterations); same motions, same 240 Hz step, same
+#: 2 s hold, same success test. ``legacy``: the execution before the speed work (every object
+#: simulated at every step, 50 solver iterations run to the end). ``fast20``: ``fast`` with the
+#: solver capped at 20 iterations (residual 1e-5): faster again, but marginal friction grips slip
+#: more often. On 276 executed benchmark episodes (seeds 0-4, sensor clean, the same grasps) the
+#: outcome equalled ``legacy``'s in 274 with ``fast`` (successes 204 -> 204) and 270 with ``fast20``
+#: (204 -> 202); see scripts/exec_equivalence.py.
 EXEC_PROFILES: dict[str, dict] = {
-    "legacy": {},
-    "fast": {"sleep_resting": True, "solver_residual_threshold": 1e-5, "solver_iterations": 20},
+    "fast": {},
+    "legacy": {"sleep_resting": False, "solver_residual_threshold": None, "solver_iterations": None},
+    "fast20": {"solver_residual_threshold": 1e-5, "solver_iterations": 20},
 }
 
 
