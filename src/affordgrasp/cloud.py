@@ -80,7 +80,7 @@ class SupportPlane:
 
 
 def estimate_support(points_cam: np.ndarray, threshold_m: float = 0.008, min_fraction: float = 0.15,
-                     iterations: int = 200, max_points: int = 5000, seed: int = 0) -> SupportPlane | None:
+                     iterations: int = 100, max_points: int = 2000, seed: int = 0) -> SupportPlane | None:
     """The dominant plane of a tabletop cloud, refined by least squares, normal towards the camera.
 
     threshold_m: inlier distance (metres; ~3 sigma of a RealSense's flat-surface noise at 0.5 m).
@@ -93,7 +93,20 @@ def estimate_support(points_cam: np.ndarray, threshold_m: float = 0.008, min_fra
     rng = np.random.default_rng(seed)
     if len(pts) > max_points:
         pts = pts[rng.choice(len(pts), max_points, replace=False)]
-    n, d, inl = fit_plane_ransac(pts, threshold_m, iterations, seed)
+    # RANSAC with every hypothesis scored at once (repeated indices give degenerate planes, skipped)
+    tri = rng.integers(0, len(pts), size=(iterations, 3))
+    a, b, c = pts[tri[:, 0]], pts[tri[:, 1]], pts[tri[:, 2]]
+    normals = np.cross(b - a, c - a)
+    norm = np.linalg.norm(normals, axis=1)
+    ok = norm > 1e-9
+    if not ok.any():
+        return None
+    normals = normals[ok] / norm[ok, None]
+    offsets = -np.einsum("ij,ij->i", normals, a[ok])
+    counts = (np.abs(pts @ normals.T + offsets) < threshold_m).sum(axis=0)
+    best = int(np.argmax(counts))
+    n, d = normals[best], float(offsets[best])
+    inl = np.abs(pts @ n + d) < threshold_m
     if inl.sum() < max(3, min_fraction * len(pts)):
         return None
     q = pts[inl]
@@ -170,49 +183,59 @@ def cleaning_applies(depth_m: np.ndarray, config: DepthCleaning | None = None) -
 
 
 def clean_depth(depth_m: np.ndarray, config: DepthCleaning | None = None,
-                noise_sigma_m: float | None = None, keep: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
+                noise_sigma_m: float | None = None, keep: np.ndarray | None = None,
+                roi: tuple[int, int, int, int] | None = None) -> tuple[np.ndarray, np.ndarray]:
     """Drop mixed and flying pixels from a metric depth image.
 
     noise_sigma_m: the image's flat-surface noise (metres), when known; it raises the thresholds
     (see :class:`DepthCleaning`). keep: (H, W) bool of pixels never dropped (the target part's).
+    roi: (v0, v1, u0, u1) pixel rows / columns to clean (the rest is returned as it is): the
+    pipeline cleans only around the target, where the grasp is planned.
 
     Returns (cleaned float32 depth with the dropped pixels set to 0, (H, W) bool mask of the dropped
     pixels). Holes (0, NaN, inf) stay holes and are not counted as dropped.
     """
-    from scipy.ndimage import maximum_filter, minimum_filter
-
     cfg = config or DepthCleaning()
     z = np.asarray(depth_m, dtype=np.float32)
     valid = np.isfinite(z) & (z > 0)
     if not cleaning_applies(z, cfg) or not valid.any():
         return np.where(valid, z, 0).astype(np.float32), np.zeros(z.shape, bool)
+    from scipy.ndimage import maximum_filter, minimum_filter
     z = np.where(valid, z, 0).astype(np.float32)
+    H, W = z.shape
+    v0, v1, u0, u1 = (0, H, 0, W) if roi is None else (max(0, int(roi[0])), min(H, int(roi[1])),
+                                                        max(0, int(roi[2])), min(W, int(roi[3])))
+    if v1 <= v0 or u1 <= u0:
+        return z, np.zeros(z.shape, bool)
+    out, dropped = z.copy(), np.zeros(z.shape, bool)
+    zs, valid_s = z[v0:v1, u0:u1], valid[v0:v1, u0:u1]
     sigma = float(noise_sigma_m) if noise_sigma_m is not None and np.isfinite(noise_sigma_m) else 0.0
     jump_m = max(cfg.jump_m, cfg.noise_jump * sigma)
     tol_m = max(cfg.surface_tol_m, cfg.noise_tol * sigma)
     flying_m = max(cfg.flying_m, cfg.noise_flying * sigma)
     big = np.float32(1e3)
-    fg = minimum_filter(np.where(valid, z, big), size=cfg.window_px, mode="nearest")
-    bg = maximum_filter(z, size=cfg.window_px, mode="nearest")  # holes are 0: never the maximum of a valid window
+    fg = minimum_filter(np.where(valid_s, zs, big), size=cfg.window_px, mode="nearest")
+    bg = maximum_filter(zs, size=cfg.window_px, mode="nearest")  # holes are 0: never the maximum of a valid window
     jump = (bg - fg) > jump_m
-    between = jump & (z - fg > tol_m) & (bg - z > tol_m)
+    between = jump & (zs - fg > tol_m) & (bg - zs > tol_m)
     # flying pixels: valid neighbours (8-neighbourhood) exist but at most one agrees within flying_m
-    H, W = z.shape
-    pad = np.pad(z, 1, mode="constant")
-    n_valid = np.zeros(z.shape, np.int8)
-    n_agree = np.zeros(z.shape, np.int8)
+    h, w = zs.shape
+    pad = np.pad(zs, 1, mode="constant")
+    n_valid = np.zeros(zs.shape, np.int8)
+    n_agree = np.zeros(zs.shape, np.int8)
     for dy in (-1, 0, 1):
         for dx in (-1, 0, 1):
             if dx or dy:
-                nb = pad[1 + dy:1 + dy + H, 1 + dx:1 + dx + W]
+                nb = pad[1 + dy:1 + dy + h, 1 + dx:1 + dx + w]
                 nv = nb > 0
                 n_valid += nv
-                n_agree += nv & (np.abs(nb - z) < flying_m)
+                n_agree += nv & (np.abs(nb - zs) < flying_m)
     flying = (n_valid >= 3) & (n_agree <= 1)
-    dropped = valid & (between | flying)
+    drop_s = valid_s & (between | flying)
     if keep is not None:
-        dropped &= ~np.asarray(keep, bool)
-    out = np.where(valid & ~dropped, z, 0).astype(np.float32)
+        drop_s &= ~np.asarray(keep, bool)[v0:v1, u0:u1]
+    dropped[v0:v1, u0:u1] = drop_s
+    out[dropped] = 0.0
     return out, dropped
 
 

@@ -202,6 +202,33 @@ class PlanResult:
         return doc
 
 
+def _target_roi(observation: Observation, grounding: Grounding | None,
+                margin_m: float = 0.25) -> tuple[int, int, int, int] | None:
+    """(v0, v1, u0, u1): the object mask's box grown by ``margin_m`` (metres at the object's median
+    depth; wider than any generator's collision crop), where the depth is worth cleaning."""
+    if grounding is None or grounding.object_mask is None:
+        return None
+    m = np.asarray(grounding.object_mask, bool) & observation.valid_depth
+    if not m.any():
+        return None
+    vs, us = np.nonzero(m)
+    z = float(np.median(observation.depth_m[vs, us]))
+    K = observation.intrinsics
+    mu, mv = int(np.ceil(margin_m * K.fx / z)), int(np.ceil(margin_m * K.fy / z))
+    return vs.min() - mv, vs.max() + mv + 1, us.min() - mu, us.max() + mu + 1
+
+
+def _xyz_image(depth_m: np.ndarray, K) -> np.ndarray:
+    """(H, W, 3) float64 camera-frame point of every pixel (the same arithmetic, and so the same
+    values, as :func:`affordgrasp.types.depth_to_points_cam`; only valid pixels mean anything)."""
+    z = np.asarray(depth_m, dtype=np.float32).astype(np.float64)
+    u = np.arange(z.shape[1])
+    v = np.arange(z.shape[0])
+    x = (u[None, :] - K.cx) * z / K.fx
+    y = (v[:, None] - K.cy) * z / K.fy
+    return np.stack([x, y, z], axis=-1)
+
+
 def scene_cloud_without_support(points_cam: np.ndarray, T_world_camera: np.ndarray | None,
                                 workspace_world: list | None = None, remove_plane: bool = True,
                                 margin_m: float = 0.004) -> np.ndarray:
@@ -288,14 +315,19 @@ class Pipeline:
             grounding = g.ground(observation, affordance, grounding_context)
             timings["ground"] = (time.perf_counter() - t0) * 1e3
         t0 = time.perf_counter()
-        raw_pts = observation.points_cam()
-        # the table plane: "up" without a camera pose, and the sensor's flat-surface noise
+        # the table plane: "up" without a camera pose, and the sensor's flat-surface noise (found on
+        # every 3rd pixel of every 3rd row: the plane needs a few thousand points, not all)
         needs_plane = (cfg.estimate_support and observation.T_world_camera is None) or \
             cleaning_applies(observation.depth_m, self._cleaning)
-        support = estimate_support(raw_pts) if needs_plane else None
+        support = None
+        if needs_plane:
+            grid = np.zeros(observation.depth_m.shape, bool)
+            grid[::3, ::3] = True
+            support = estimate_support(observation.points_cam(grid))
         keep = grounding.part_mask if grounding is not None and cfg.keep_part_pixels else None
+        roi = _target_roi(observation, grounding) if cfg.cloud != "scene" else None
         depth, dropped = clean_depth(observation.depth_m, self._cleaning,
-                                     support.residual_std_m if support is not None else None, keep=keep)
+                                     support.residual_std_m if support is not None else None, keep=keep, roi=roi)
         filled = np.zeros(depth.shape, bool)
         if grounding is not None and cfg.complete_part_depth and cleaning_applies(observation.depth_m,
                                                                                   self._cleaning):
@@ -303,7 +335,8 @@ class Pipeline:
             depth, filled = complete_mask_depth(depth, grounding.part_mask, grounding.object_mask)
         cloud_obs = Observation(observation.rgb, depth, observation.intrinsics, observation.T_world_camera)
         valid = cloud_obs.valid_depth
-        scene_pts = cloud_obs.points_cam() if (dropped.any() or filled.any()) else raw_pts
+        xyz = _xyz_image(depth, observation.intrinsics)  # back-projected once, indexed by every mask
+        scene_pts = xyz[valid]
         snap = 0
         if grounding is not None:
             snap = cfg.mask_snap_px
@@ -311,8 +344,8 @@ class Pipeline:
                 snap = 0 if cfg.grounder == "oracle" else int(round(6 * observation.intrinsics.width / 1280))
             obj_mask = snap_mask(grounding.object_mask, depth, snap) & valid
             part_mask = snap_mask(grounding.part_mask, depth, snap, within=obj_mask | grounding.part_mask) & valid
-            object_pts = cloud_obs.points_cam(obj_mask) if obj_mask.any() else np.zeros((0, 3))
-            part_pts = cloud_obs.points_cam(part_mask) if part_mask.any() else np.zeros((0, 3))
+            object_pts = xyz[obj_mask] if obj_mask.any() else np.zeros((0, 3))
+            part_pts = xyz[part_mask] if part_mask.any() else np.zeros((0, 3))
         else:
             object_pts = part_pts = None
         T_support = observation.T_world_camera

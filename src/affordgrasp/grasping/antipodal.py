@@ -224,31 +224,34 @@ def axis_frames(tgt: np.ndarray, g: np.ndarray, cfg: AntipodalConfig) -> tuple[n
     s_along = tgt @ a
     lo, hi = np.percentile(s_along, [10, 90])
     half = max(0.004, 0.5 * (hi - lo) / max(cfg.axis_samples, 1))
-    R_out, c_out = [], []
+    # the approach / closing pairs do not depend on the station: build them once
+    variants = []
+    for tilt in cfg.axis_tilts_deg:
+        z = _rotate_about(g[None], a[None], np.deg2rad(tilt))[0]
+        x = _rotate_about(b[None], a[None], np.deg2rad(tilt))[0]
+        variants.append((z, x))
+        if tilt == 0.0:
+            variants += [(_rotate_about(g[None], b[None], np.deg2rad(p))[0], b) for p in cfg.axis_pitch_deg]
+    R_var = _frames(np.stack([v[0] for v in variants]), np.stack([v[1] for v in variants]))  # (V, 3, 3)
+    bases = []
     for st in np.linspace(lo, hi, cfg.axis_samples):
         sl = np.abs(s_along - st) < half
         if sl.sum() < 5:
             continue
         q = tgt[sl]
-        h = q @ up
         across = q @ b
         mid_b = 0.5 * (across.min() + across.max())
-        top = h.max()
-        base = tgt[sl].mean(axis=0)
-        base = base + a * (st - base @ a) + b * (mid_b - base @ b) + up * (top - base @ up)
-        for tilt in cfg.axis_tilts_deg:
-            z = _rotate_about(g[None], a[None], np.deg2rad(tilt))[0]
-            x = _rotate_about(b[None], a[None], np.deg2rad(tilt))[0]
-            poses = [(z, x)]
-            if tilt == 0.0:
-                poses += [(_rotate_about(g[None], b[None], np.deg2rad(p))[0], b) for p in cfg.axis_pitch_deg]
-            for z_k, x_k in poses:
-                for dep in cfg.axis_depths_m:
-                    R_out.append(_frames(z_k[None], x_k[None])[0])
-                    c_out.append(base - up * dep)
-    if not R_out:
+        base = q.mean(axis=0)
+        bases.append(base + a * (st - base @ a) + b * (mid_b - base @ b) + up * ((q @ up).max() - base @ up))
+    if not bases:
         return np.zeros((0, 3, 3)), np.zeros((0, 3))
-    return np.stack(R_out), np.stack(c_out)
+    bases = np.asarray(bases)
+    depths = np.asarray(cfg.axis_depths_m, dtype=float)
+    # order: station, variant, depth
+    n_s, n_v, n_d = len(bases), len(R_var), len(depths)
+    R_out = np.broadcast_to(R_var[None, :, None], (n_s, n_v, n_d, 3, 3)).reshape(-1, 3, 3).copy()
+    c_out = np.broadcast_to((bases[:, None, :] - depths[:, None] * up[None, :])[:, None], (n_s, n_v, n_d, 3))
+    return R_out, c_out.reshape(-1, 3).copy()
 
 
 def table_band(heights_m: np.ndarray, least_m: float, most_m: float) -> float:
