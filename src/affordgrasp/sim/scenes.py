@@ -117,20 +117,28 @@ class _Footprint:
         return np.all(np.abs(d) <= self.half + pad, axis=1)
 
 
-def _footprint(geom: ObjectGeom, xy, yaw: float) -> _Footprint:
+def _local_extent(geom: ObjectGeom) -> tuple[np.ndarray, np.ndarray, float]:
+    """(centre (2,), half sizes (2,), top height) of ``geom``'s footprint in its own frame (metres)."""
     pts = geom.points()
     lo, hi = pts[:, :2].min(0), pts[:, :2].max(0)
-    c_obj, half = (lo + hi) / 2, (hi - lo) / 2
+    return (lo + hi) / 2, (hi - lo) / 2, float(pts[:, 2].max())
+
+
+def _footprint(geom: ObjectGeom, xy, yaw: float, extent: tuple | None = None) -> _Footprint:
+    """The footprint of ``geom`` placed at ``xy`` with ``yaw``; ``extent`` = :func:`_local_extent`
+    of ``geom`` when already known (placement tries many poses of one object)."""
+    c_obj, half, height = _local_extent(geom) if extent is None else extent
     c, s = math.cos(yaw), math.sin(yaw)
     R = np.array([[c, -s], [s, c]])
-    return _Footprint(np.asarray(xy, dtype=float) + R @ c_obj, R.T.copy(), half, float(pts[:, 2].max()))
+    return _Footprint(np.asarray(xy, dtype=float) + R @ c_obj, R.T.copy(), half.copy(), height)
 
 
 def _overlap(a: _Footprint, b: _Footprint, margin: float) -> bool:
     """Separating-axis test for two oriented rectangles grown by ``margin`` / 2 each."""
+    ca, cb = a.corners(), b.corners()
     for ax in np.concatenate([a.axes, b.axes]):
-        pa = a.corners() @ ax
-        pb = b.corners() @ ax
+        pa = ca @ ax
+        pb = cb @ ax
         if pa.max() + margin <= pb.min() or pb.max() + margin <= pa.min():
             return False
     return True
@@ -287,13 +295,14 @@ def _populate(world: World, setting: str, target_cat: str, seed: int, rng: np.ra
     tgeom = generate(target_cat, rng)
     spec = CATEGORIES[target_cat]
     placed: list[tuple[_Footprint, int, ObjectGeom, str]] = []
+    t_ext = _local_extent(tgeom)
     for _attempt in range(200):
         if setting == "single":
             xy = np.array([rng.uniform(x0, x1), rng.uniform(y0, y1)])
         else:
             xy = np.array([cx + rng.uniform(-0.05, 0.05), cy + rng.uniform(-0.07, 0.07)])
         yaw = float(rng.uniform(-math.pi, math.pi))
-        fp = _footprint(tgeom, xy, yaw)
+        fp = _footprint(tgeom, xy, yaw, t_ext)
         if _inside(fp, ws) and _yaw_facing_ok(tgeom, spec.task_part, yaw, xy, eye):
             break
     else:  # pragma: no cover - the workspace always fits one object
@@ -317,11 +326,12 @@ def _populate(world: World, setting: str, target_cat: str, seed: int, rng: np.ra
             if count >= n:
                 break
             geom = generate(cat, rng)
+            ext = _local_extent(geom)
             ok = False
             for _attempt in range(60):
                 xy = np.array([rng.uniform(x0, x1), rng.uniform(y0, y1)])
                 yaw = float(rng.uniform(-math.pi, math.pi))
-                fp = _footprint(geom, xy, yaw)
+                fp = _footprint(geom, xy, yaw, ext)
                 if not _inside(fp, ws):
                     continue
                 if any(_overlap(fp, other[0], PLACE_MARGIN_M) for other in placed):
