@@ -158,9 +158,9 @@ def test_ours_contact_graspnet_on_real_depth(real_obs):
             ok += 1
         except AssertionError as e:
             failures.append(str(e))
-    # measured: 3 of 5 (bottle, can, drill handle); the issue asks for 4 (banana: no contact on it scores
-    # above 0.1; cup: the one grasp puts 8 % of a pad inside observed matter)
-    assert ok >= 3, f"contact_graspnet: {ok}/5 on-part grasps; failures: {failures}"
+    # measured: 4 of 5 (bottle, can, cup rim, drill handle); on the banana, 2.4 cm high, no contact the
+    # network proposes scores above 0.1
+    assert ok >= 4, f"contact_graspnet: {ok}/5 on-part grasps; failures: {failures}"
 
 
 def test_cleaning_drops_mixed_pixels_and_support_matches_the_sensor(real_obs):
