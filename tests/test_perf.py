@@ -127,6 +127,8 @@ def test_perf_quick_writes_perf_json(tmp_path, capsys):
     for stage in ("cloud", "grasp", "select", "plan"):
         assert doc["plan"]["640x480/clean/reach"][stage]["n"] == 1
     assert doc["plan_profile"] and all(r["self_ms_per_plan"] >= 0 for r in doc["plan_profile"])
+    cum = doc["plan_profile_cumulative"]
+    assert cum[0]["function"].startswith("affordgrasp") and cum[0]["cum_ms_per_plan"] >= cum[-1]["cum_ms_per_plan"]
     out = capsys.readouterr().out
     assert "plan_p50_ms" in out and "protocol_estimate_min" in out
 
@@ -143,3 +145,25 @@ def test_perf_bad_input_is_one_line_exit_2(tmp_path, capsys, argv, msg):
     err = capsys.readouterr().err.strip()
     assert err.startswith("error:") and msg in err and len(err.splitlines()) == 1
     assert not (tmp_path / "perf.json").exists()
+
+
+def test_panda_without_visual_meshes_has_the_same_physics():
+    """``visual_meshes=False`` only drops what the renderer draws: the same links, joints and collision."""
+    from affordgrasp.sim.robot import PandaRobot
+
+    c = p.connect(p.DIRECT)
+    try:
+        a = PandaRobot(c, visual_meshes=True)
+        b = PandaRobot(c, base_position=(1.0, 0.0, 0.625), visual_meshes=False)
+        n = p.getNumJoints(a.body_id, physicsClientId=c)
+        assert n == p.getNumJoints(b.body_id, physicsClientId=c)
+        files_a = b" ".join(v[4] for v in p.getVisualShapeData(a.body_id, physicsClientId=c))
+        files_b = b" ".join(v[4] for v in p.getVisualShapeData(b.body_id, physicsClientId=c))
+        assert b"meshes/visual" in files_a and b"meshes/visual" not in files_b  # drawn from the hulls
+        for link in range(-1, n):
+            sa = [s[2:5] for s in p.getCollisionShapeData(a.body_id, link, physicsClientId=c)]
+            sb = [s[2:5] for s in p.getCollisionShapeData(b.body_id, link, physicsClientId=c)]
+            assert sa == sb
+        assert np.allclose(a.lower, b.lower) and np.allclose(a.upper, b.upper)
+    finally:
+        p.disconnect(c)

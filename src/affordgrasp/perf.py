@@ -317,6 +317,7 @@ def run_perf(config: PerfConfig | None = None, quiet: bool = False,
         doc["contact_graspnet"] = {"skipped": cgn_note or "cgn_scenes = 0"}
     if profiler is not None and n_profiled:
         doc["plan_profile"] = profile_rows(profiler, n_profiled, cfg.profile_top)
+        doc["plan_profile_cumulative"] = profile_rows(profiler, n_profiled, cfg.profile_top, by="cum")
         doc["plan_profile_plans"] = n_profiled
     doc["episodes"] = [{k: (round(v, 1) if isinstance(v, float) else v) for k, v in r.items()} for r in ep_rows]
     doc["peak_rss_mb"] = peak_rss_mb()
@@ -339,8 +340,9 @@ def _exec_diff(cfg) -> dict[str, Any]:
     return {f.name: getattr(cfg, f.name) for f in fields(cfg) if getattr(cfg, f.name) != getattr(ref, f.name)}
 
 
-def profile_rows(profiler, n_plans: int, top: int) -> list[dict[str, Any]]:
-    """The ``top`` functions by own time of a cProfile run over ``n_plans`` plans (ms per plan)."""
+def profile_rows(profiler, n_plans: int, top: int, by: str = "self") -> list[dict[str, Any]]:
+    """The ``top`` functions of a cProfile run over ``n_plans`` plans (ms per plan), by own time
+    (``by="self"``) or, among this package's functions, by time including callees (``"cum"``)."""
     import pstats
 
     st = pstats.Stats(profiler)
@@ -354,7 +356,9 @@ def profile_rows(profiler, n_plans: int, top: int) -> list[dict[str, Any]]:
             short = fname.split("site-packages/")[-1]
         rows.append({"function": f"{short}:{line}({func})", "calls_per_plan": round(nc / n_plans, 1),
                      "self_ms_per_plan": round(1e3 * tt / n_plans, 2), "cum_ms_per_plan": round(1e3 * ct / n_plans, 2)})
-    rows.sort(key=lambda r: -r["self_ms_per_plan"])
+    if by == "cum":
+        rows = [r for r in rows if r["function"].startswith("affordgrasp")]
+    rows.sort(key=lambda r: -r[f"{by}_ms_per_plan"])
     return rows[:top]
 
 

@@ -50,16 +50,23 @@ class PandaRobot:
         base_yaw: yaw of the base about world z (radians); 0 = facing +x.
         arm_force_n: maximum joint force/torque for the arm motors (N m).
         finger_force_n: default finger force (N) for :meth:`open_gripper`.
+        visual_meshes: load the URDF's visual meshes (True, the default). False skips them (loading
+            takes ~30 ms instead of ~180 ms): the renderer then draws the arm from its collision
+            hulls, which changes the pixels where the arm is seen (the parked arm is partly in the
+            benchmark camera's view: ~40 depth pixels change at 640x480).
     """
 
     def __init__(self, client: int, base_position=(0.0, 0.0, 0.625), base_yaw: float = 0.0,
-                 arm_force_n: float = 240.0, finger_force_n: float = 40.0, time_step_s: float = 1 / 240):
+                 arm_force_n: float = 240.0, finger_force_n: float = 40.0, time_step_s: float = 1 / 240,
+                 visual_meshes: bool = True):
         self.client = int(client)
         self.time_step_s = float(time_step_s)
         quat = p.getQuaternionFromEuler([0.0, 0.0, base_yaw])
         self.body_id = p.loadURDF(pybullet_data.getDataPath() + "/franka_panda/panda.urdf",
                                   basePosition=list(base_position), baseOrientation=quat,
-                                  useFixedBase=True, flags=p.URDF_USE_SELF_COLLISION_EXCLUDE_PARENT,
+                                  useFixedBase=True,
+                                  flags=p.URDF_USE_SELF_COLLISION_EXCLUDE_PARENT
+                                  | (0 if visual_meshes else p.URDF_IGNORE_VISUAL_SHAPES),
                                   physicsClientId=self.client)
         self.finger_links: tuple[int, int] = FINGER_JOINTS
         self.hand_link: int = HAND_LINK
