@@ -105,3 +105,35 @@ def test_reference_matches_protocol_averages():
         for m, row in rows.items():
             assert list(row) == list(PAPER_OBJECTS)
             assert abs(sum(row.values()) / len(row) - REPORTED_AVG[setting][m]) <= 0.006
+
+
+def test_wilson_interval_and_sign_test_values():
+    from affordgrasp.bench.report import sign_test_p, wilson_interval
+
+    lo, hi = wilson_interval(45, 50)
+    assert lo == pytest.approx(0.7864, abs=1e-4) and hi == pytest.approx(0.9565, abs=1e-4)
+    assert wilson_interval(0, 0) is None
+    lo, hi = wilson_interval(0, 20)
+    assert lo == 0.0 and 0.16 < hi < 0.17
+    assert sign_test_p(9, 1) == pytest.approx(22 / 1024)
+    assert sign_test_p(5, 5) == 1.0 and sign_test_p(0, 0) == 1.0
+    assert sign_test_p(0, 6) == pytest.approx(2 / 64)
+
+
+def test_each_method_is_paired_with_ours_on_the_same_episodes():
+    specs = protocol_specs(["affordgrasp", "ours"], ["cup", "hammer"], ["single"], runs=5)
+    recs = []
+    for s in specs:
+        if s.method == "ours":
+            ok = True                      # ours: 10/10
+        else:
+            ok = s.object == "cup" or s.seed == 0  # affordgrasp: cup 5/5, hammer 1/5
+        recs.append(_rec(s, ok))
+    sm = summarise(recs, specs)
+    v = sm["results"]["affordgrasp"]["single"]["vs_ours"]
+    assert v == {"episodes": 10, "wins": 0, "losses": 4, "ties": 6, "sign_test_p": pytest.approx(0.125)}
+    assert "vs_ours" not in sm["results"]["ours"]["single"]
+    lo, hi = sm["results"]["affordgrasp"]["single"]["gsr_ci95"]
+    assert lo < 0.6 < hi
+    text = render_report(sm)
+    assert "sign-test p" in text and "| affordgrasp | single | 0.60 |" in text

@@ -47,6 +47,36 @@ def _counts(recs: Sequence[Mapping[str, Any]]) -> dict[str, Any]:
             "on_part": on_part, "on_part_rate": _rate(on_part, n)}
 
 
+def wilson_interval(successes: int, n: int, z: float = 1.959964) -> tuple[float, float] | None:
+    """95 % Wilson score interval of a rate (None when n = 0)."""
+    if n <= 0:
+        return None
+    p = successes / n
+    den = 1.0 + z * z / n
+    centre = (p + z * z / (2 * n)) / den
+    half = z * math.sqrt(p * (1 - p) / n + z * z / (4 * n * n)) / den
+    return max(0.0, centre - half), min(1.0, centre + half)
+
+
+def sign_test_p(wins: int, losses: int) -> float:
+    """Exact two-sided sign test p-value of ``wins`` against ``losses`` (ties left out)."""
+    n = wins + losses
+    if n == 0:
+        return 1.0
+    k = min(wins, losses)
+    tail = sum(math.comb(n, i) for i in range(k + 1)) / 2.0 ** n
+    return min(1.0, 2.0 * tail)
+
+
+def _paired(a: Mapping[tuple, bool], b: Mapping[tuple, bool]) -> dict[str, Any]:
+    """Paired comparison of two methods on the episodes both ran (same setting, object, seed)."""
+    both = sorted(set(a) & set(b))
+    wins = sum(1 for k in both if a[k] and not b[k])
+    losses = sum(1 for k in both if b[k] and not a[k])
+    return {"episodes": len(both), "wins": wins, "losses": losses, "ties": len(both) - wins - losses,
+            "sign_test_p": round(sign_test_p(wins, losses), 6)}
+
+
 def _failures(recs: Iterable[Mapping[str, Any]]) -> dict[str, int]:
     counts: dict[str, int] = {}
     for r in recs:
@@ -119,12 +149,24 @@ def summarise(records: Iterable[Mapping[str, Any]], specs: Sequence[EpisodeSpec]
             per_obj = {o: _counts(cells.get((m, st, o), [])) for o in objs}
             pooled = [r for o in objs for r in cells.get((m, st, o), [])]
             rates = [c["gsr"] for c in per_obj.values() if c["gsr"] is not None]
+            counts = _counts(pooled)
+            ci = wilson_interval(counts["successes"], counts["executed"])
             results.setdefault(m, {})[st] = {
                 "objects": per_obj,
                 "avg_gsr": round(sum(rates) / len(rates), 6) if rates else None,
-                **_counts(pooled),
+                **counts,
+                "gsr_ci95": [round(ci[0], 6), round(ci[1], 6)] if ci else None,
                 "failures": _failures(pooled),
             }
+    # each method against ours on the same episodes (wins = it succeeded where ours failed)
+    outcome: dict[tuple[str, str], dict[tuple, bool]] = {}
+    for (m, st, o), rs in cells.items():
+        for r in rs:
+            outcome.setdefault((m, st), {})[(o, int(r.get("seed", -1)))] = bool(r.get("success"))
+    for m in methods:
+        for st in settings:
+            if m != "ours" and (m, st) in outcome and ("ours", st) in outcome and st in results.get(m, {}):
+                results[m][st]["vs_ours"] = _paired(outcome[(m, st)], outcome[("ours", st)])
 
     recs = [by_key[k] for k in sorted(by_key)]
     backends: dict[str, list[str]] = {}
@@ -315,6 +357,22 @@ def render_report(summary: Mapping[str, Any]) -> str:
         for st, c in per.items():
             out.append(f"| {m} | {st} | {c['executed']} | {_fmt(c['gsr'])} | {_fmt(c['lift_rate'])} | "
                        f"{_fmt(c['on_part_rate'])} |")
+    out.append("")
+
+    out += ["## Pooled GSR with 95 % intervals, and each method against ours", "",
+            ("GSR over all objects of a setting with its Wilson 95 % interval. Against ours: the same "
+             "episodes (setting, object, seed) paired; wins = the method succeeded where ours failed, "
+             "losses = the reverse; p = exact two-sided sign test on wins vs losses (p >= 0.05: the data "
+             "cannot tell the two apart)."), "",
+            "| method | setting | GSR | 95 % interval | wins vs ours | losses vs ours | sign-test p |",
+            "|---|---|---|---|---|---|---|"]
+    for m, per in summary["results"].items():
+        for st, c in per.items():
+            ci = c.get("gsr_ci95")
+            ci_s = f"{ci[0]:.3f}-{ci[1]:.3f}" if ci else "-"
+            v = c.get("vs_ours")
+            tail = f"{v['wins']} | {v['losses']} | {v['sign_test_p']:.3g}" if v else "- | - | -"
+            out.append(f"| {m} | {st} | {_fmt(c['gsr'])} | {ci_s} | {tail} |")
     out.append("")
 
     reasons = canonical_order({r for per in summary["results"].values() for c in per.values()
