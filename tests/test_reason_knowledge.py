@@ -42,8 +42,10 @@ def test_objects_and_parts(reasoner, instruction, cands, obj, part):
 
 def test_unknown_label_can_be_chosen(reasoner):
     aff = reasoner.reason("I need to staple these sheets together", candidates=["stapler", "cup", "spoon"])
-    assert (aff.object, aff.part) == ("stapler", "body")
-    assert "not in the knowledge base" in aff.reasoning
+    assert aff.object == "stapler"
+    kind = reasoner.kind_of("stapler", reasoner._encode(["I need to staple these sheets together"])[0])
+    assert kind is not None and aff.part == kind.kind.part  # the part of its kind (tests/test_reason_unknown.py)
+    assert "not in the knowledge base" in aff.reasoning and kind.kind.name in aff.reasoning
 
 
 @pytest.mark.parametrize("instruction, obj", [

@@ -184,7 +184,8 @@ def _run_batch(args: argparse.Namespace) -> int:
     if kb is not None:
         if scored:
             print(f"eval: accuracy {correct / scored:.3f} ({correct}/{scored} object and part); "
-                  f"object {obj_ok / scored:.3f}; part given the right object {part_ok / max(obj_ok, 1):.3f}",
+                  f"object {obj_ok / scored:.3f} ({obj_ok}/{scored}); "
+                  f"part given the right object {part_ok / max(obj_ok, 1):.3f}",
                   file=sys.stderr)
             for k, n in sorted(confusions.items(), key=lambda kv: (-kv[1], kv[0])):
                 print(f"confusion: {k}  x{n}", file=sys.stderr)

@@ -4,9 +4,17 @@
 simulator's links) with their affordance and part aliases, the part to hold for
 use (``task_part``) and typical uses as short phrases.
 
+``data/part_knowledge.json``: general part knowledge for objects outside the
+knowledge base: kinds of objects (hand tools, containers, handheld devices, ...),
+each with the part a person holds, its affordance, the knowledge-base categories
+of that kind, example object names and verb frames of its uses.
+
 ``data/instructions.jsonl``: implicit instructions, one JSON object a line:
 ``id``, ``instruction``, ``target`` (category), ``objects`` (candidate labels in
 view), ``answers`` (accepted ``{"object", "part"}`` pairs).
+``data/instructions_heldout.jsonl``: the same format, worded differently (no
+line in common with ``instructions.jsonl``), with targets outside the knowledge
+base too; it is for measuring the reasoner, never for writing its data.
 """
 
 from __future__ import annotations
@@ -57,6 +65,19 @@ class Category:
             if t in (normalise_label(a) for a in p.aliases):
                 return p.name
         return None
+
+
+@dataclass(frozen=True)
+class ObjectKind:
+    """One kind of object of the general part knowledge (for labels outside the knowledge base)."""
+
+    name: str
+    description: str
+    part: str                     # the part a person holds to use such an object
+    affordance: str               # what holding that part affords
+    categories: tuple[str, ...]   # knowledge-base categories of this kind
+    examples: tuple[str, ...]     # object names of this kind, normalised
+    frames: tuple[str, ...]       # use phrases with "{name}" for the object's label
 
 
 class KnowledgeBase:
@@ -153,6 +174,47 @@ def parse_knowledge_base(doc: dict[str, Any]) -> KnowledgeBase:
     return KnowledgeBase(out)
 
 
+def parse_part_knowledge(doc: dict[str, Any]) -> dict[str, ObjectKind]:
+    """The kinds of ``data/part_knowledge.json`` by name, checking their fields."""
+    kinds = doc.get("kinds") if isinstance(doc, dict) else None
+    if not isinstance(kinds, dict) or not kinds:
+        raise InputError("part knowledge: 'kinds' must be a non-empty object")
+    out: dict[str, ObjectKind] = {}
+    for name, k in kinds.items():
+        try:
+            kind = ObjectKind(name=str(name), description=str(k.get("description", "")), part=str(k["part"]).strip(),
+                              affordance=str(k["affordance"]).strip(),
+                              categories=tuple(str(c) for c in k.get("categories", ())),
+                              examples=tuple(dict.fromkeys(normalise_label(e) for e in k.get("examples", ()))),
+                              frames=tuple(str(f) for f in k.get("frames", ())))
+        except (KeyError, TypeError, AttributeError) as e:
+            raise InputError(f"part knowledge: kind {name!r} is malformed ({e})") from None
+        if not kind.part or not kind.affordance:
+            raise InputError(f"part knowledge: kind {name!r} needs a non-empty 'part' and 'affordance'")
+        if not any(kind.examples) and not kind.categories:
+            raise InputError(f"part knowledge: kind {name!r} has neither examples nor categories")
+        for f in kind.frames:
+            if f.count("{name}") != 1 or f.replace("{name}", "").count("{") or f.replace("{name}", "").count("}"):
+                raise InputError(f"part knowledge: kind {name!r}: frame {f!r} must hold '{{name}}' once "
+                                 "and no other braces")
+        out[kind.name] = kind
+    return out
+
+
+@lru_cache(maxsize=4)
+def _load_part_knowledge_cached(path: str) -> dict[str, ObjectKind]:
+    try:
+        doc = json.loads(Path(path).read_text(encoding="utf-8"))
+    except (OSError, json.JSONDecodeError) as e:
+        raise InputError(f"cannot read part knowledge {path}: {e}") from None
+    return parse_part_knowledge(doc)
+
+
+def load_part_knowledge(path: str | Path | None = None) -> dict[str, ObjectKind]:
+    """The kinds of the general part knowledge (the shipped ones when ``path`` is None); cached."""
+    return _load_part_knowledge_cached(str(path or _data_path("part_knowledge.json")))
+
+
 @lru_cache(maxsize=4)
 def _load_kb_cached(path: str) -> KnowledgeBase:
     try:
@@ -165,6 +227,11 @@ def _load_kb_cached(path: str) -> KnowledgeBase:
 def load_knowledge_base(path: str | Path | None = None) -> KnowledgeBase:
     """The knowledge base (the shipped one when ``path`` is None); cached per path."""
     return _load_kb_cached(str(path or _data_path("knowledge_base.json")))
+
+
+def instructions_path(heldout: bool = False) -> Path:
+    """Path of the shipped instruction data set, or of the held-out set with ``heldout``."""
+    return _data_path("instructions_heldout.jsonl" if heldout else "instructions.jsonl")
 
 
 def load_instructions(path: str | Path | None = None, target: str | None = None,

@@ -10,8 +10,14 @@ in the instruction gets a bonus. The part is the category's part to hold for use
 
 Candidate labels may be free text: they are normalised to a known category by
 name/alias ("Wine_Glass", "frying pan", "kitchen knife"), else by embedding
-similarity to the category names; a label that stays unknown is still scored by
-the similarity of the instruction to the label itself, with part "body".
+similarity to the category names. A label that stays unknown ("power drill") is
+given a kind of object from the general part knowledge (``data/part_knowledge.json``):
+the kind of the example name or known category whose name its embedding is
+closest to ("nail gun" -> hand tool; "hammer" -> hand tool). It is scored by the
+similarity of the instruction to the label and to the kind's use frames ("fix
+something with a power drill"), and gets the kind's part to hold ("handle"); the
+reasoning names the example or category and the kind it relied on. Below
+``kind_threshold`` no kind applies and the part is "body".
 """
 
 from __future__ import annotations
@@ -25,7 +31,7 @@ import numpy as np
 
 from ..errors import InputError, ReasonerError
 from ..types import Affordance
-from .kb import Category, KnowledgeBase, load_knowledge_base, normalise_label, words_of
+from .kb import Category, KnowledgeBase, ObjectKind, load_knowledge_base, load_part_knowledge, normalise_label, words_of
 
 _GRASP_CUES = frozenset({"by", "holding", "hold", "grab", "grasp", "grip", "gripping", "at", "from", "using", "via"})
 _CUE_WINDOW = 4  # words between a grasp cue and the part name ("by its metal shaft")
@@ -86,6 +92,17 @@ def _quiet_transformers():
 
 
 @dataclass(frozen=True)
+class KindMatch:
+    """The kind of object an unknown label was taken for, and the name that decided it."""
+
+    kind: ObjectKind
+    matched: str          # the example name or category name closest to the label
+    category: str | None  # the knowledge-base category of ``matched``, None for an example name
+    similarity: float     # cosine similarity of the label to ``matched``
+    use_similarity: float | None = None  # of the instruction to the kind's use frames, when one was given
+
+
+@dataclass(frozen=True)
 class _Scored:
     label: str           # the candidate label as given
     category: str | None  # its known category, None when unknown
@@ -93,6 +110,7 @@ class _Scored:
     similarity: float    # cosine similarity of the best phrase alone
     phrase: str          # the best-matching use phrase
     mentioned: bool      # the instruction names the object
+    kind: KindMatch | None = None  # for an unknown label: its kind of object, if any
 
 
 class KnowledgeReasoner:
@@ -106,26 +124,54 @@ class KnowledgeReasoner:
         mention_bonus: added to a candidate's score when the instruction names it (cosine units).
         label_threshold: cosine similarity above which an unknown label is taken as a known
             category ("teacup" -> cup when not an alias).
+        part_knowledge_path: general part knowledge JSON (default: the shipped
+            ``data/part_knowledge.json``) for labels outside the knowledge base.
+        kind_threshold: cosine similarity from which an unknown label takes the kind of its
+            closest example or category name; below it the part is "body".
+        head_weight: weight in [0, 1] of the head noun's similarity for a compound label ("timer"
+            of "kitchen timer"); the whole label has the rest.
+        use_weight: weight in [0, 2] of the instruction's similarity to a kind's use frames when
+            choosing the kind of an unknown label (0: by its name alone).
     """
 
     name = "knowledge"
 
     def __init__(self, model_path: str | None = None, kb_path: str | None = None, device: str = "cpu",
-                 mention_bonus: float = 0.3, label_threshold: float = 0.75):
+                 mention_bonus: float = 0.3, label_threshold: float = 0.75,
+                 part_knowledge_path: str | None = None, kind_threshold: float = 0.3, head_weight: float = 0.5,
+                 use_weight: float = 1.0):
         if not 0.0 <= float(mention_bonus) <= 2.0:
             raise InputError(f"mention_bonus must be in [0, 2], got {mention_bonus}")
         if not 0.0 < float(label_threshold) <= 1.0:
             raise InputError(f"label_threshold must be in (0, 1], got {label_threshold}")
+        if not 0.0 <= float(kind_threshold) <= 1.0:
+            raise InputError(f"kind_threshold must be in [0, 1], got {kind_threshold}")
+        if not 0.0 <= float(head_weight) <= 1.0:
+            raise InputError(f"head_weight must be in [0, 1], got {head_weight}")
+        self.head_weight = float(head_weight)
+        if not 0.0 <= float(use_weight) <= 2.0:
+            raise InputError(f"use_weight must be in [0, 2], got {use_weight}")
+        self.use_weight = float(use_weight)
         self.model_path = model_path
         self.device = device
         self.mention_bonus = float(mention_bonus)
         self.label_threshold = float(label_threshold)
+        self.kind_threshold = float(kind_threshold)
         self.kb: KnowledgeBase = load_knowledge_base(kb_path)
+        self.kinds: dict[str, ObjectKind] = load_part_knowledge(part_knowledge_path)
+        for kind in self.kinds.values():
+            for c in kind.categories:
+                if c not in self.kb.categories:
+                    raise InputError(f"part knowledge: kind {kind.name!r} names category {c!r}, "
+                                     "which is not in the knowledge base")
         self._model = None
         self._use_emb: dict[str, np.ndarray] = {}    # category -> (n_uses, 384) unit vectors
         self._name_emb: np.ndarray | None = None     # (n_names, 384) unit vectors of names/aliases
         self._name_owner: list[str] = []             # category of each row of _name_emb
         self._text_emb: dict[str, np.ndarray] = {}   # cache for other texts (labels)
+        # general part knowledge: one row per example name or category name of a kind
+        self._kind_rows: list[tuple[str, str, str | None]] = []  # (kind, name, category or None)
+        self._kind_emb: np.ndarray | None = None
 
     # ------------------------------------------------------------------ embedding
     def _encode(self, texts: Sequence[str]) -> np.ndarray:
@@ -149,9 +195,18 @@ class KnowledgeReasoner:
             for n in cat.names():
                 texts.append(n)
                 self._name_owner.append(cat.name)
-        emb = self._encode(texts)  # one batch for the whole knowledge base
+        kinds_start = len(texts)
+        for kind in self.kinds.values():
+            rows = [(kind.name, e, None) for e in kind.examples if e]
+            rows += [(kind.name, n, c) for c in kind.categories for n in self.kb.categories[c].names()]
+            for row in rows:
+                if row not in self._kind_rows:
+                    self._kind_rows.append(row)
+        texts.extend(name for _, name, _ in self._kind_rows)
+        emb = self._encode(texts)  # one batch for the whole knowledge base and part knowledge
         self._use_emb = {c: emb[a:b] for c, (a, b) in spans.items()}
-        self._name_emb = emb[names_start:]
+        self._name_emb = emb[names_start:kinds_start]
+        self._kind_emb = emb[kinds_start:]
 
     def _text_embeddings(self, texts: Sequence[str]) -> np.ndarray:
         missing = [t for t in dict.fromkeys(texts) if t not in self._text_emb]
@@ -174,6 +229,39 @@ class KnowledgeReasoner:
         sims = self._name_emb @ self._text_embeddings([t])[0]
         i = int(np.argmax(sims))
         return self._name_owner[i] if float(sims[i]) >= self.label_threshold else None
+
+    def kind_of(self, label: str, q: np.ndarray | None = None) -> KindMatch | None:
+        """The kind of object of a label outside the knowledge base. Each kind scores the cosine
+        similarity of the label to the closest of its example or category names (a compound also
+        by its head noun, see ``head_weight``) plus, given the instruction's embedding ``q``,
+        ``use_weight`` times the similarity of the instruction to the kind's use frames filled
+        with the label ("fix something with a power drill"). The best kind wins when its name
+        similarity reaches ``kind_threshold``; otherwise None."""
+        t = normalise_label(label)
+        if not t or not self._kind_rows:
+            return None
+        self._ensure_kb_embeddings()
+        sims = self._kind_emb @ self._text_embeddings([t])[0]
+        head = _head_noun(t)
+        if head != t and self.head_weight > 0:  # a compound is a kind of its head: a kitchen timer is a timer
+            head_sims = self._kind_emb @ self._text_embeddings([head])[0]
+            sims = (1.0 - self.head_weight) * sims + self.head_weight * head_sims
+        best: tuple[float, int, float] | None = None  # (score, row, use similarity)
+        for name, kind in self.kinds.items():
+            rows = [i for i, r in enumerate(self._kind_rows) if r[0] == name]
+            if not rows:
+                continue
+            i = max(rows, key=lambda r: (float(sims[r]), -r))
+            use = 0.0
+            if q is not None and self.use_weight > 0 and kind.frames:
+                use = float(np.max(self._text_embeddings([f.replace("{name}", t) for f in kind.frames]) @ q))
+            score = float(sims[i]) + self.use_weight * use
+            if best is None or score > best[0]:
+                best = (score, i, use)
+        if best is None or float(sims[best[1]]) < self.kind_threshold:
+            return None
+        kind, name, cat = self._kind_rows[best[1]]
+        return KindMatch(self.kinds[kind], name, cat, float(sims[best[1]]), best[2] if q is not None else None)
 
     # ------------------------------------------------------------------ reasoning
     def reason(self, instruction: str, rgb: np.ndarray | None = None,
@@ -215,15 +303,19 @@ class KnowledgeReasoner:
             phrases = list(cat.uses)
             sims = self._use_emb[cat_name] @ q
             names = set(cat.names()) | {normalise_label(label)}
+            kind = None
         else:
             t = normalise_label(label)
-            phrases = [t, f"use the {t}"]
+            kind = self.kind_of(label, q)
+            phrases = [t, f"use the {t}"] + ([f.replace("{name}", t) for f in kind.kind.frames] if kind else [])
+            phrases = list(dict.fromkeys(phrases))
             sims = self._text_embeddings(phrases) @ q
             names = {t}
         j = int(np.argmax(sims))
         mentioned = any(_mentions(q_words, n.split()) for n in names if n)
         sim = float(sims[j])
-        return _Scored(label, cat_name, sim + (self.mention_bonus if mentioned else 0.0), sim, phrases[j], mentioned)
+        return _Scored(label, cat_name, sim + (self.mention_bonus if mentioned else 0.0), sim, phrases[j], mentioned,
+                       kind)
 
     def _answer(self, instruction: str, q_words: list[str], best: _Scored, runner_up: _Scored | None,
                 n_candidates: int) -> Affordance:
@@ -235,11 +327,26 @@ class KnowledgeReasoner:
         if runner_up is not None:
             why_obj += f"; next best '{runner_up.label}' {runner_up.score:.2f} ('{runner_up.phrase}')"
         if best.category is None:
-            task = f"use the {normalise_label(best.label)}"
+            t = normalise_label(best.label)
+            task = best.phrase if best.phrase != t else f"use the {t}"
             why_task = (f"task: '{task}' - '{best.label}' is not in the knowledge base, so it was scored by the "
-                        f"similarity of the instruction to its label ({best.similarity:.2f})")
-            part, aff = "body", f"hold the {normalise_label(best.label)} by its body"
-            why_part = "part: body (unknown object: no part knowledge, grasp its body)"
+                        f"similarity of the instruction to its label" + (" and its kind's uses" if best.kind else "")
+                        + f" (cosine similarity {best.similarity:.2f})")
+            k = best.kind
+            if k is None:
+                part, aff = "body", f"hold the {t} by its body"
+                why_part = (f"part: body - '{best.label}' is not in the knowledge base and its name is close to no "
+                            f"kind of object of the part knowledge (below {self.kind_threshold:.2f}), so grasp its "
+                            "body")
+            else:
+                part, aff = k.kind.part, k.kind.affordance
+                like = (f"the known category {k.category}" + (f" ('{k.matched}')" if k.matched != k.category else "")
+                        if k.category else f"'{k.matched}'")
+                use = (f" and the instruction matches the uses of a {k.kind.name} ({k.use_similarity:.2f})"
+                       if k.use_similarity is not None and self.use_weight > 0 else "")
+                why_part = (f"part: {part} - '{best.label}' is not in the knowledge base; its name is closest to "
+                            f"{like} (cosine similarity {k.similarity:.2f}){use}, so it is taken for a "
+                            f"{k.kind.name} ({k.kind.description}) ({aff})")
         else:
             cat = self.kb.categories[best.category]
             task = best.phrase
@@ -256,6 +363,15 @@ class KnowledgeReasoner:
             why_part += f" ({aff})"
         return Affordance(task=task, object=best.label, part=part, affordance=aff,
                           reasoning=f"{why_task}; {why_obj}; {why_part}")
+
+
+def _head_noun(t: str) -> str:
+    """The head noun of a normalised label: its last word, or the last word before "of" ("bar of
+    soap" -> bar); the label itself when it is one word."""
+    words = t.split()
+    if "of" in words[1:]:
+        words = words[:words.index("of", 1)]
+    return words[-1] if words else t
 
 
 def _mentions(words: list[str], seq: list[str]) -> bool:
