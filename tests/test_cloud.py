@@ -137,3 +137,16 @@ def test_complete_mask_depth_fills_a_thin_part_from_its_object_but_never_invents
     z[part] = 0.0                         # nothing of the part seen: nothing invented
     out, filled = complete_mask_depth(z, part, obj)
     assert not filled.any() and (out[part] == 0).all()
+
+
+def test_smooth_depth_takes_off_pixel_noise_but_keeps_steps():
+    from affordgrasp.cloud import smooth_depth
+
+    rng = np.random.default_rng(3)
+    z = step_image(0, holes=False) + rng.normal(0, 0.003, (60, 80)).astype(np.float32)
+    out = smooth_depth(z, 5, 0.003)
+    flat = (slice(5, 55), slice(5, 35))
+    assert out[flat].std() < 0.6 * z[flat].std()
+    # the 5 cm step stays a step: no pixel ends up between the two surfaces
+    assert not ((out > 0.465) & (out < 0.485)).any()
+    np.testing.assert_array_equal(smooth_depth(z, 0), z)

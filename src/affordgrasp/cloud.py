@@ -335,3 +335,32 @@ def complete_mask_depth(depth_m: np.ndarray, mask: np.ndarray, context: np.ndarr
     sub[mv[bad], mu[bad]] = pred[bad]
     filled[v0 + mv[bad], u0 + mu[bad]] = True
     return out, filled
+
+
+def smooth_depth(depth_m: np.ndarray, size_px: int = 5, noise_sigma_m: float | None = None,
+                 roi: tuple[int, int, int, int] | None = None) -> np.ndarray:
+    """Edge-preserving denoising of sensor depth: each valid pixel whose ``size_px`` window holds no
+    hole takes the window's median, unless that moves it by more than 3 sigma (an edge or a thin
+    structure the median would erase). ``roi`` (v0, v1, u0, u1) limits the work; ``size_px`` 0 or 1
+    returns the depth unchanged. Real stereo depth noise is spatially correlated, so this takes off
+    the pixel-scale part of it (the contacts a grasp closes on), not the whole of it."""
+    from scipy.ndimage import median_filter, minimum_filter
+
+    z = np.asarray(depth_m, dtype=np.float32)
+    if size_px is None or size_px <= 1:
+        return z
+    H, W = z.shape
+    v0, v1, u0, u1 = (0, H, 0, W) if roi is None else (max(0, int(roi[0])), min(H, int(roi[1])),
+                                                        max(0, int(roi[2])), min(W, int(roi[3])))
+    if v1 <= v0 or u1 <= u0:
+        return z
+    sub = z[v0:v1, u0:u1]
+    valid = np.isfinite(sub) & (sub > 0)
+    zs = np.where(valid, sub, 0).astype(np.float32)
+    med = median_filter(zs, size=int(size_px), mode="nearest")
+    full = minimum_filter(valid.astype(np.uint8), size=int(size_px), mode="nearest") > 0  # no hole in the window
+    sigma = float(noise_sigma_m) if noise_sigma_m else 0.003
+    use = valid & full & (np.abs(med - zs) < 3.0 * sigma)
+    out = z.copy()
+    out[v0:v1, u0:u1] = np.where(use, med, sub)
+    return out

@@ -27,6 +27,7 @@ from .cloud import (
     complete_mask_depth,
     estimate_support,
     fit_plane_ransac,
+    smooth_depth,
     snap_mask,
 )
 from .errors import ConfigError, GraspError, InputError
@@ -89,6 +90,9 @@ class PipelineConfig:
     #: the cleaning never drops the part mask's own pixels (a thin part is all edge: dropping its
     #: mixed pixels would leave nothing of it)
     keep_part_pixels: bool = True
+    #: on sensor depth, an edge-preserving median of this many pixels (around the target only;
+    #: 0 = none; see :func:`affordgrasp.cloud.smooth_depth`)
+    depth_smoothing_px: int = 0
 
     def __post_init__(self) -> None:
         for kind, name in (("reasoner", self.reasoner), ("grounder", self.grounder), ("grasp", self.grasp),
@@ -328,6 +332,9 @@ class Pipeline:
         roi = _target_roi(observation, grounding) if cfg.cloud != "scene" else None
         depth, dropped = clean_depth(observation.depth_m, self._cleaning,
                                      support.residual_std_m if support is not None else None, keep=keep, roi=roi)
+        if cfg.depth_smoothing_px > 1 and cleaning_applies(observation.depth_m, self._cleaning):
+            depth = smooth_depth(depth, cfg.depth_smoothing_px,
+                                 support.residual_std_m if support is not None else None, roi)
         filled = np.zeros(depth.shape, bool)
         if grounding is not None and cfg.complete_part_depth and cleaning_applies(observation.depth_m,
                                                                                   self._cleaning):
