@@ -58,7 +58,7 @@ def test_request_carries_image_data_url_and_strict_schema():
         "task", "object", "parts", "part", "affordance", "reasoning"}
     item = schema["properties"]["parts"]["items"]
     assert item["additionalProperties"] is False and set(item["required"]) == {"name", "affordance"}
-    user = next(m for m in body["messages"] if m["role"] == "user")["content"]
+    user = [m for m in body["messages"] if m["role"] == "user"][-1]["content"]  # the question, after the examples
     text = " ".join(c["text"] for c in user if c["type"] == "text")
     assert "I am thirsty" in text and "mug, hammer, knife" in text
     urls = [c["image_url"]["url"] for c in user if c["type"] == "image_url"]
@@ -129,7 +129,7 @@ def test_settings_from_environment(monkeypatch):
         assert r.reason("I am thirsty").object == "mug"
     assert srv.requests[0]["model"] == "env-model"
     assert "response_format" in srv.requests[0]
-    user = srv.requests[0]["messages"][1]["content"]
+    user = srv.requests[0]["messages"][-1]["content"]
     assert [c["type"] for c in user] == ["text"]  # no image given -> no image item
 
 

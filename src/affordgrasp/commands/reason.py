@@ -45,6 +45,11 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     g.add_argument("--api-key-env", default="OPENAI_API_KEY", help="name of the environment variable holding the key")
     g.add_argument("--timeout-s", type=float, default=60.0, help="per-request timeout (seconds)")
     g.add_argument("--max-retries", type=int, default=2, help="retries after a failed request")
+    ex = g.add_mutually_exclusive_group()
+    ex.add_argument("--vlm-examples", metavar="FILE.json",
+                    help="in-context examples sent before the question ({\"examples\": [{\"instruction\", "
+                         "\"objects\", \"answer\"}]}; default: the shipped worked examples)")
+    ex.add_argument("--zero-shot", action="store_true", help="send no in-context examples")
     g = p.add_argument_group("oracle reasoner (simulation ablations)")
     g.add_argument("--target-object", help="the true target category")
     g.add_argument("--target-part", help="the true task part")
@@ -55,7 +60,8 @@ def _make_reasoner(args: argparse.Namespace):
     cfg: dict[str, Any] = {}
     if name == "openai":
         cfg = {"base_url": args.base_url, "model": args.model, "api_key": os.environ.get(args.api_key_env) or None,
-               "timeout_s": args.timeout_s, "max_retries": args.max_retries}
+               "timeout_s": args.timeout_s, "max_retries": args.max_retries,
+               "examples_path": args.vlm_examples, "few_shot": not args.zero_shot}
     elif name == "oracle":
         if not args.target_object or not args.target_part:
             raise ConfigError("--reasoner oracle needs --target-object and --target-part")

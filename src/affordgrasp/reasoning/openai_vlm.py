@@ -1,8 +1,10 @@
 """VLM reasoner over any OpenAI-compatible chat-completions endpoint with image input
 (GPT-4o as in the paper, or a local vLLM / Ollama / llama.cpp server).
 
-The request carries the paper's three-step prompt (``prompts.py``), the image as a
-PNG data URL and a strict ``json_schema`` response format. Every reply is validated;
+The request carries the paper's three-step prompt (``prompts.py``), its worked examples
+as in-context user / assistant turns (``data/vlm_examples.json`` or a file of the user's;
+``examples_path``, ``few_shot``), the image as a PNG data URL and a strict ``json_schema``
+response format. Every reply is validated;
 a JSON object inside prose or a code fence is accepted as a fallback. Failures
 (refusal, timeout, HTTP error, malformed reply) are retried a bounded number of
 times with exponential backoff, then raised as :class:`ReasonerError`.
@@ -139,13 +141,17 @@ class OpenAIReasoner:
         retry_base_delay_s: backoff before retry k is ``retry_base_delay_s * 2**k`` seconds.
         temperature, max_tokens: sampling settings sent with each request.
         json_schema: send the strict json_schema response format (turn off for servers that reject it).
+        examples_path: JSON file of in-context examples (default: the shipped ``data/vlm_examples.json``);
+            see :func:`prompts.load_examples`.
+        few_shot: send the examples before the question (False: zero-shot, no examples).
     """
 
     name = "openai"
 
     def __init__(self, base_url: str | None = None, model: str | None = None, api_key: str | None = None,
                  timeout_s: float = 60.0, max_retries: int = 2, retry_base_delay_s: float = 0.5,
-                 temperature: float = 0.0, max_tokens: int = 800, json_schema: bool = True):
+                 temperature: float = 0.0, max_tokens: int = 800, json_schema: bool = True,
+                 examples_path: str | None = None, few_shot: bool = True):
         openai = require("openai", "vlm")
         if float(timeout_s) <= 0:
             raise ConfigError(f"timeout_s must be > 0 seconds, got {timeout_s}")
@@ -167,6 +173,10 @@ class OpenAIReasoner:
         self.temperature = float(temperature)
         self.max_tokens = int(max_tokens)
         self.json_schema = bool(json_schema)
+        self.few_shot = bool(few_shot)
+        if examples_path is not None and not self.few_shot:
+            raise ConfigError("examples_path is given but few_shot is off: drop one of them")
+        self.examples = prompts.load_examples(examples_path) if self.few_shot else []
         self._openai = openai
         self._client = openai.OpenAI(base_url=self.base_url, api_key=key, timeout=self.timeout_s, max_retries=0)
 
@@ -183,6 +193,7 @@ class OpenAIReasoner:
         req: dict[str, Any] = {
             "model": self.model,
             "messages": [{"role": "system", "content": prompts.system_prompt(candidates)},
+                         *prompts.example_messages(self.examples),
                          {"role": "user", "content": content}],
             "temperature": self.temperature,
             "max_tokens": self.max_tokens,

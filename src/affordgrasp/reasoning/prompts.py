@@ -1,9 +1,18 @@
-"""Prompt and response schema of the VLM reasoner (the paper's three reasoning steps)."""
+"""Prompt and response schema of the VLM reasoner (the paper's three reasoning steps), and its
+in-context examples: worked inputs with their three-step answers, kept as data
+(``data/vlm_examples.json``, replaceable) and sent before the real question as user / assistant
+message pairs."""
 
 from __future__ import annotations
 
+import json
 from collections.abc import Sequence
+from dataclasses import dataclass
+from importlib import resources
+from pathlib import Path
 from typing import Any
+
+from ..errors import InputError
 
 SCHEMA_NAME = "affordance_reasoning"
 
@@ -72,3 +81,84 @@ def user_text(instruction: str, candidates: Sequence[str] | None, has_image: boo
         lines.append("(No image is available; reason from the instruction"
                      + (" and the candidate objects.)" if candidates else ".)"))
     return "\n".join(lines)
+
+
+@dataclass(frozen=True)
+class Example:
+    """One worked example: an input and the answer the model should give for it."""
+
+    instruction: str
+    objects: tuple[str, ...] | None  # candidate objects in view, None when the example has none
+    answer: dict[str, Any]           # a reply in the response schema
+
+
+def default_examples_path() -> Path:
+    """The shipped examples, ``data/vlm_examples.json``."""
+    return Path(str(resources.files("affordgrasp") / "data" / "vlm_examples.json"))
+
+
+def parse_examples(doc: Any, where: str = "examples") -> list[Example]:
+    """Examples from the JSON document ``{"examples": [{"instruction", "objects"?, "answer"}]}``;
+    every answer must have the response schema's fields and pass the reply parser with the
+    example's objects. InputError (one line, naming the example) otherwise."""
+    from .openai_vlm import _BadReply, parse_reply
+
+    items = doc.get("examples") if isinstance(doc, dict) else None
+    if not isinstance(items, list) or not items:
+        raise InputError(f"{where}: 'examples' must be a non-empty list")
+    out: list[Example] = []
+    schema = response_schema()
+    for k, e in enumerate(items, 1):
+        if not isinstance(e, dict):
+            raise InputError(f"{where}: example {k} is not an object")
+        instr = e.get("instruction")
+        if not isinstance(instr, str) or not instr.strip():
+            raise InputError(f"{where}: example {k} has no 'instruction'")
+        objs = e.get("objects")
+        if objs is not None and (not isinstance(objs, list) or not objs
+                                 or not all(isinstance(o, str) and o.strip() for o in objs)):
+            raise InputError(f"{where}: example {k}: 'objects' must be a non-empty list of labels")
+        ans = e.get("answer")
+        if not isinstance(ans, dict):
+            raise InputError(f"{where}: example {k} has no 'answer' object")
+        missing = [f for f in schema["required"] if f not in ans]
+        extra = [f for f in ans if f not in schema["properties"]]
+        if missing or extra:
+            what = f"lacks {', '.join(missing)}" if missing else f"has unknown field(s) {', '.join(extra)}"
+            raise InputError(f"{where}: example {k}: the answer {what}")
+        if not isinstance(ans["parts"], list) or not all(
+                isinstance(p, dict) and set(p) == {"name", "affordance"} and all(isinstance(v, str) for v in p.values())
+                for p in ans["parts"]):
+            raise InputError(f"{where}: example {k}: 'parts' must be a list of {{name, affordance}} strings")
+        cands = [o.strip() for o in objs] if objs else None
+        try:
+            parsed = parse_reply(json.dumps(ans), cands)
+        except _BadReply as err:
+            raise InputError(f"{where}: example {k}: its answer does not pass the reply parser: {err}") from None
+        if parsed.part not in {" ".join(str(p["name"]).lower().split()) for p in ans["parts"]}:
+            raise InputError(f"{where}: example {k}: 'part' {ans['part']!r} is not one of its 'parts'")
+        out.append(Example(instr.strip(), tuple(cands) if cands else None, ans))
+    return out
+
+
+def load_examples(path: str | Path | None = None) -> list[Example]:
+    """The in-context examples of a JSON file (the shipped ones when ``path`` is None)."""
+    p = Path(path) if path else default_examples_path()
+    try:
+        doc = json.loads(p.read_text(encoding="utf-8"))
+    except (OSError, json.JSONDecodeError) as e:
+        raise InputError(f"cannot read VLM examples {p}: {e}") from None
+    return parse_examples(doc, where=str(p))
+
+
+def example_messages(examples: Sequence[Example]) -> list[dict[str, Any]]:
+    """The chat messages of the examples: for each, the user's input (as the real question words
+    it, without an image) and the assistant's answer as one JSON object."""
+    msgs: list[dict[str, Any]] = []
+    for e in examples:
+        lines = [USER_TEMPLATE.format(instruction=e.instruction)]
+        if e.objects:
+            lines.append("Candidate objects in view: " + ", ".join(e.objects))
+        msgs.append({"role": "user", "content": [{"type": "text", "text": "\n".join(lines)}]})
+        msgs.append({"role": "assistant", "content": json.dumps(e.answer, ensure_ascii=False)})
+    return msgs
