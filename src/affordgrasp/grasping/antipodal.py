@@ -204,7 +204,8 @@ def estimate_table_height(scene_pts_cam: np.ndarray, T_world_camera: np.ndarray 
     return float(np.median(zw[sel]))
 
 
-def axis_frames(tgt: np.ndarray, g: np.ndarray, cfg: AntipodalConfig) -> tuple[np.ndarray, np.ndarray]:
+def axis_frames(tgt: np.ndarray, g: np.ndarray, cfg: AntipodalConfig,
+                robust_top: bool = False) -> tuple[np.ndarray, np.ndarray]:
     """Part-axis candidate frames: (K, 3, 3) rotations and (K, 3) fingertip centres (camera frame).
 
     The long axis ``a`` is the principal direction of the target points in the plane perpendicular
@@ -212,6 +213,7 @@ def axis_frames(tgt: np.ndarray, g: np.ndarray, cfg: AntipodalConfig) -> tuple[n
     station gives the top of the part (highest point) and the middle of its cross-section; the
     fingertip centre goes ``axis_depths_m`` below the top, the fingers close across the axis, and
     the approach is straight down, tilted about the axis, or pitched about the closing axis.
+    ``robust_top``: the top is the slice's 90th height percentile, not its maximum (noisy depth).
     """
     if cfg.axis_samples <= 0 or len(tgt) < MIN_POINTS:
         return np.zeros((0, 3, 3)), np.zeros((0, 3))
@@ -242,7 +244,8 @@ def axis_frames(tgt: np.ndarray, g: np.ndarray, cfg: AntipodalConfig) -> tuple[n
         across = q @ b
         mid_b = 0.5 * (across.min() + across.max())
         base = q.mean(axis=0)
-        bases.append(base + a * (st - base @ a) + b * (mid_b - base @ b) + up * ((q @ up).max() - base @ up))
+        top = float(np.percentile(q @ up, 90)) if robust_top else float((q @ up).max())
+        bases.append(base + a * (st - base @ a) + b * (mid_b - base @ b) + up * (top - base @ up))
     if not bases:
         return np.zeros((0, 3, 3)), np.zeros((0, 3))
     bases = np.asarray(bases)
@@ -344,6 +347,7 @@ class AntipodalGenerator:
         scene = scene[keep]
         keep = (scene[:, 0] >= lo[0]) & (scene[:, 0] <= hi[0]) & (scene[:, 1] >= lo[1]) & (scene[:, 1] <= hi[1])
         scene = scene[keep]
+        noisy, low_target = False, np.zeros((0, 3))
         table_z = context.extra.get("table_z_world") if isinstance(context.extra, dict) else None
         if table_z is None:
             table_z = estimate_table_height(scene, context.T_world_camera)
@@ -353,13 +357,22 @@ class AntipodalGenerator:
             zw = scene @ T[2, :3] + T[2, 3]
             band = table_band(zw - table_z, cfg.table_band_m, cfg.table_band_max_m)
             scene = scene[zw > table_z + band]
-            # a mask that spills over the part's edge onto the table must not give table contacts
-            on_part = tgt @ T[2, :3] + T[2, 3] > table_z + band
+            # a mask that spills over the part's edge onto the table must not give table contacts;
+            # on noisy depth a part lying flat (a spoon's handle, 1 cm high) sits inside the table's
+            # noise band: cut it at half its own height at most, and keep its low points as contacts
+            h_t = tgt @ T[2, :3] + T[2, 3] - table_z
+            noisy = band > cfg.table_band_m + 1e-9
+            cut = band if not noisy else max(cfg.table_band_m, min(band, 0.5 * float(np.percentile(h_t, 90))))
+            on_part = h_t > cut
             if on_part.sum() >= 4:
                 tgt = tgt[on_part]
+            if noisy:
+                low_target = tgt[tgt @ T[2, :3] + T[2, 3] <= table_z + band]
             if obj is not None and len(obj):
-                obj = obj[obj @ T[2, :3] + T[2, 3] > table_z + band]
+                obj = obj[obj @ T[2, :3] + T[2, 3] > table_z + cut]
         scn = voxel_downsample(scene, cfg.scene_voxel_m, cfg.max_scene_points, cfg.seed + 1)
+        if noisy and len(low_target):
+            scn = np.concatenate([scn, voxel_downsample(low_target, cfg.scene_voxel_m)])
         if cfg.occlusion_fill_m > 0 and len(scn):
             scn = fill_occluded(scn, obj if obj is not None and len(obj) else tgt, cfg.occlusion_fill_m,
                                 cfg.occlusion_fill_step_m, cfg.scene_voxel_m,
@@ -518,7 +531,7 @@ class AntipodalGenerator:
         out = self._finish(parts, context, cfg, scn, s_tree, obj, g, cos_cone, n_pairs, table_z, t0)
         if len(out) < cfg.side_trigger:
             # few grasps: frames across the part's long axis (a handle lying on the table)
-            R3, c3 = axis_frames(tgt, g, cfg)
+            R3, c3 = axis_frames(tgt, g, cfg, robust_top=noisy)
             if len(R3):
                 parts.append((R3, *evaluate(R3, c3), np.full(len(R3), 3)))
                 out = self._finish(parts, context, cfg, scn, s_tree, obj, g, cos_cone, n_pairs, table_z, t0)
