@@ -74,7 +74,7 @@ def _paired(a: Mapping[tuple, bool], b: Mapping[tuple, bool]) -> dict[str, Any]:
     wins = sum(1 for k in both if a[k] and not b[k])
     losses = sum(1 for k in both if b[k] and not a[k])
     return {"episodes": len(both), "wins": wins, "losses": losses, "ties": len(both) - wins - losses,
-            "sign_test_p": round(sign_test_p(wins, losses), 6)}
+            "sign_test_p": float(f"{sign_test_p(wins, losses):.4g}")}
 
 
 def _failures(recs: Iterable[Mapping[str, Any]]) -> dict[str, int]:
