@@ -1,0 +1,67 @@
+"""Compare two benchmark runs episode by episode (same method, setting, object and seed).
+
+    python scripts/compare_runs.py bench_results/full/episodes.jsonl bench_results/clean/episodes.jsonl
+
+Prints the GSR of each method x setting in both runs, and the episodes whose outcome changed, split
+by whether the same grasp was executed (T_world_grasp equal within 0.1 mm: the execution changed
+the outcome) or another grasp was planned (the planning changed it).
+"""
+
+from __future__ import annotations
+
+import argparse
+import collections
+import json
+
+import numpy as np
+
+
+def load(path: str) -> dict[tuple, dict]:
+    out = {}
+    with open(path) as f:
+        for line in f:
+            if line.strip():
+                r = json.loads(line)
+                out.setdefault((r["method"], r["setting"], r["object"], int(r["seed"])), r)
+    return out
+
+
+def same_grasp(a: dict, b: dict) -> bool:
+    ga, gb = a.get("grasp"), b.get("grasp")
+    return bool(ga and gb and np.allclose(ga["T_world_grasp"], gb["T_world_grasp"], atol=1e-4))
+
+
+def main() -> int:
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("before", help="episodes.jsonl of the earlier run")
+    ap.add_argument("after", help="episodes.jsonl of the later run")
+    args = ap.parse_args()
+    before, after = load(args.before), load(args.after)
+    keys = sorted(set(before) & set(after))
+    gsr = collections.defaultdict(lambda: [0, 0, 0])
+    changed = collections.Counter()
+    n_same = 0
+    for k in keys:
+        a, b = before[k], after[k]
+        cell = gsr[(k[0], k[1])]
+        cell[0] += bool(a["success"])
+        cell[1] += bool(b["success"])
+        cell[2] += 1
+        same = same_grasp(a, b)
+        n_same += same
+        if bool(a["success"]) != bool(b["success"]):
+            changed[(k[0], "same grasp" if same else "other grasp",
+                     "gained" if b["success"] else "lost")] += 1
+    print(f"{len(keys)} episodes in both runs; the same grasp executed in {n_same}")
+    print("| method | setting | GSR before | GSR after |")
+    print("|---|---|---|---|")
+    for (m, st), (sa, sb, n) in sorted(gsr.items()):
+        print(f"| {m} | {st} | {sa / n:.3f} | {sb / n:.3f} |")
+    print("\nchanged outcomes:")
+    for (m, how, what), n in sorted(changed.items()):
+        print(f"  {m:12s} {how:12s} {what:7s} {n}")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
