@@ -90,3 +90,30 @@ class FakeChatServer:
         self.httpd.shutdown()
         self.httpd.server_close()
         self.thread.join(timeout=5)
+
+
+# ---------------------------------------------------------------- shared by the openai reasoner tests
+
+#: a well-formed three-step reply, and the candidate labels it fits
+GOOD = {"task": "drink water", "object": "mug",
+        "parts": [{"name": "body", "affordance": "holds the drink"}, {"name": "handle", "affordance": "grip"}],
+        "part": "handle", "affordance": "grasp the handle to lift and tilt", "reasoning": "a mug serves drinking"}
+CANDS = ["mug", "hammer", "knife"]
+
+
+def clear_proxy_env(monkeypatch) -> None:
+    """No proxy and no OpenAI settings from the environment: the tests talk to 127.0.0.1 only."""
+    for k in ("HTTP_PROXY", "HTTPS_PROXY", "ALL_PROXY", "http_proxy", "https_proxy", "all_proxy",
+              "OPENAI_BASE_URL", "AFFORDGRASP_OPENAI_BASE_URL", "AFFORDGRASP_VLM_MODEL", "OPENAI_API_KEY"):
+        monkeypatch.delenv(k, raising=False)
+    monkeypatch.setenv("NO_PROXY", "127.0.0.1,localhost")
+
+
+def make_reasoner(server, max_retries: int = 2, **kw):
+    """The registered openai reasoner pointed at ``server``."""
+    from affordgrasp import registry
+
+    cfg = {"base_url": server.base_url, "model": "fake-vlm", "api_key": "test-key", "timeout_s": 2.0,
+           "max_retries": max_retries, "retry_base_delay_s": 0.01}
+    cfg.update(kw)
+    return registry.create("reasoner", "openai", **cfg)

@@ -11,33 +11,21 @@ import pytest
 
 pytest.importorskip("openai")
 
-from fake_openai_server import FakeChatServer
+from fake_openai_server import CANDS, GOOD, FakeChatServer, clear_proxy_env, make_reasoner
 
-from affordgrasp import registry
 from affordgrasp.cli import main
 from affordgrasp.errors import ConfigError, InputError
 from affordgrasp.reasoning import prompts
 from affordgrasp.reasoning.openai_vlm import parse_reply
 
-GOOD = {"task": "drink water", "object": "mug",
-        "parts": [{"name": "body", "affordance": "holds the drink"}, {"name": "handle", "affordance": "grip"}],
-        "part": "handle", "affordance": "grasp the handle to lift and tilt", "reasoning": "a mug serves drinking"}
-CANDS = ["mug", "hammer", "knife"]
-
 
 @pytest.fixture(autouse=True)
 def _no_proxy(monkeypatch):
-    for k in ("HTTP_PROXY", "HTTPS_PROXY", "ALL_PROXY", "http_proxy", "https_proxy", "all_proxy",
-              "OPENAI_BASE_URL", "AFFORDGRASP_OPENAI_BASE_URL", "AFFORDGRASP_VLM_MODEL", "OPENAI_API_KEY"):
-        monkeypatch.delenv(k, raising=False)
-    monkeypatch.setenv("NO_PROXY", "127.0.0.1,localhost")
+    clear_proxy_env(monkeypatch)
 
 
 def make(server, **kw):
-    cfg = {"base_url": server.base_url, "model": "fake-vlm", "api_key": "test-key", "timeout_s": 2.0,
-           "max_retries": 0, "retry_base_delay_s": 0.01}
-    cfg.update(kw)
-    return registry.create("reasoner", "openai", **cfg)
+    return make_reasoner(server, **{"max_retries": 0, **kw})
 
 
 def example(instruction, objects, obj, part, task="a task"):
