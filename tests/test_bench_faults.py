@@ -60,6 +60,7 @@ class _Killer(threading.Thread):
             time.sleep(0.02)
 
 
+@pytest.mark.slow
 def test_hanging_episode_times_out_and_the_run_goes_on(tmp_path):
     base = bench_fake.small_grid(runs=1)[:6]
     hung = base[2].key()
@@ -90,6 +91,7 @@ def test_time_limit_with_one_worker_runs_out_of_process(tmp_path):
     _assert_fake_outcomes(recs, skip={hung})
 
 
+@pytest.mark.slow
 def test_worker_killed_mid_episode_is_replaced_and_the_episode_retried(tmp_path):
     base = bench_fake.small_grid(runs=1)[:6]
     victim = base[1].key()
@@ -123,6 +125,7 @@ def test_worker_that_dies_every_time_is_an_error_after_one_retry(tmp_path):
     assert summary["episodes"]["errors"] == 1
 
 
+@pytest.mark.slow
 def test_resume_after_faults_gives_the_identical_summary(tmp_path):
     base = bench_fake.small_grid(runs=1)
     hung, dead = base[1].key(), base[4].key()

@@ -66,6 +66,7 @@ def test_knn_interpolate_weights():
     assert out[1, 0] == pytest.approx(2.0)  # equidistant: the mean
 
 
+@pytest.mark.slow
 def test_fused_batchnorm_matches_plain_forward():
     torch.manual_seed(0)
     plain = cg.build_model().double()

@@ -141,6 +141,7 @@ def test_depth_image_reader_never_raises_another_exception(data, scale):
         assert d.dtype == np.float32 and d.ndim == 2
 
 
+@pytest.mark.slow
 def test_decompression_bomb_is_refused_before_decoding():
     """A tiny PNG that declares 30000 x 30000 pixels (900 M): refused from its header."""
     im = Image.new("1", (30000, 30000))

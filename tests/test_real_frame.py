@@ -134,6 +134,7 @@ def check_grasp(obs, result, ctx, name: str) -> None:
     assert inside.mean() <= 0.03, f"{name}: {inside.mean():.1%} of the finger samples lie inside observed matter"
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("name", sorted(CASES))
 def test_ours_antipodal_grasps_the_part_on_real_depth(real_obs, name):
     result, ctx = plan_case(real_obs, name, "antipodal")

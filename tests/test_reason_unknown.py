@@ -169,6 +169,7 @@ def test_no_kind_below_the_threshold():
     assert "close to no kind" in aff.reasoning
 
 
+@pytest.mark.slow
 def test_development_lines(reasoner):
     rows = DEV_UNKNOWN + DEV_MIXED
     got = [reasoner.reason(i, candidates=c) for i, c, _, _ in rows]

@@ -88,6 +88,7 @@ def test_plan_png_depth_matches_npy(client, npy_plan, scene_dir, tmp_path):
     assert d < 0.01
 
 
+@pytest.mark.slow
 def test_plan_npy_without_file_name_suffix(client, scene_dir):
     """A depth upload named without a suffix is recognised as .npy by its magic bytes (fails later, on the
     empty mask, with a clear 400 rather than 'cannot read depth image')."""

@@ -206,6 +206,7 @@ def _concurrent_posts(client, instructions, **kw):
     return out
 
 
+@pytest.mark.slow
 def test_requests_plan_in_parallel_and_a_full_queue_gets_503():
     app = create_app(workers=2, limits=ServiceLimits(max_queue=1), plan_job=jobs.slow_job)
     with TestClient(app, raise_server_exceptions=False) as c:
@@ -225,6 +226,7 @@ def test_requests_plan_in_parallel_and_a_full_queue_gets_503():
         assert c.get("/healthz").json()["admitted"] == 0
 
 
+@pytest.mark.slow
 def test_planning_past_its_time_gets_504_and_the_server_goes_on():
     app = create_app(workers=1, limits=ServiceLimits(plan_timeout_s=0.5), plan_job=jobs.slow_job)
     with TestClient(app, raise_server_exceptions=False) as c:
