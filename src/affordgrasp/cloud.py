@@ -163,10 +163,9 @@ class DepthCleaning:
     noise_flying: float = 5.0
 
     def __post_init__(self) -> None:
-        for name in ("window_px",):
-            v = getattr(self, name)
-            if not isinstance(v, (int, np.integer)) or v < 3 or v % 2 == 0:
-                raise ConfigError(f"DepthCleaning.{name} must be an odd integer >= 3 pixels, got {v!r}")
+        v = self.window_px
+        if not isinstance(v, (int, np.integer)) or v < 3 or v % 2 == 0:
+            raise ConfigError(f"DepthCleaning.window_px must be an odd integer >= 3 pixels, got {v!r}")
         for name in ("jump_m", "surface_tol_m", "flying_m"):
             if not getattr(self, name) > 0:
                 raise ConfigError(f"DepthCleaning.{name} must be > 0 metres")

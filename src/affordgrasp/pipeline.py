@@ -291,6 +291,31 @@ class Pipeline:
             self._selector = registry.create("selector", self.config.selector, **self.config.selector_options)
         return self._selector
 
+    def _sensor_depth(self, observation: Observation, grounding: Grounding | None):
+        """The depth the clouds are built from: (depth, dropped (H, W) bool, filled (H, W) bool,
+        the table plane or None). On sensor depth (see ``DepthCleaning.enabled``) mixed and flying
+        pixels are dropped around the target, optionally smoothed, and the part's lost depth is
+        filled; the table plane is fitted when the camera pose is unknown or the noise is needed."""
+        cfg = self.config
+        sensor_like = cleaning_applies(observation.depth_m, self._cleaning)
+        support = None
+        if sensor_like or (cfg.estimate_support and observation.T_world_camera is None):
+            # every 3rd pixel of every 3rd row: the plane needs a few thousand points, not all
+            grid = np.zeros(observation.depth_m.shape, bool)
+            grid[::3, ::3] = True
+            support = estimate_support(observation.points_cam(grid))
+        noise = support.residual_std_m if support is not None else None
+        keep = grounding.part_mask if grounding is not None and cfg.keep_part_pixels else None
+        roi = _target_roi(observation, grounding) if cfg.cloud != "scene" else None
+        depth, dropped = clean_depth(observation.depth_m, self._cleaning, noise, keep=keep, roi=roi)
+        filled = np.zeros(depth.shape, bool)
+        if sensor_like and cfg.depth_smoothing_px > 1:
+            depth = smooth_depth(depth, cfg.depth_smoothing_px, noise, roi)
+        if sensor_like and grounding is not None and cfg.complete_part_depth:
+            # a sensor loses thin / dark parts (a stem, a black grip): fill them from around the part
+            depth, filled = complete_mask_depth(depth, grounding.part_mask, grounding.object_mask)
+        return depth, dropped, filled, support
+
     def plan(self, observation: Observation, instruction: str, candidates: Sequence[str] | None = None,
              grounding_context: dict[str, Any] | None = None, reasoner=None, grounder=None,
              extra: dict[str, Any] | None = None) -> PlanResult:
@@ -319,27 +344,7 @@ class Pipeline:
             grounding = g.ground(observation, affordance, grounding_context)
             timings["ground"] = (time.perf_counter() - t0) * 1e3
         t0 = time.perf_counter()
-        # the table plane: "up" without a camera pose, and the sensor's flat-surface noise (found on
-        # every 3rd pixel of every 3rd row: the plane needs a few thousand points, not all)
-        needs_plane = (cfg.estimate_support and observation.T_world_camera is None) or \
-            cleaning_applies(observation.depth_m, self._cleaning)
-        support = None
-        if needs_plane:
-            grid = np.zeros(observation.depth_m.shape, bool)
-            grid[::3, ::3] = True
-            support = estimate_support(observation.points_cam(grid))
-        keep = grounding.part_mask if grounding is not None and cfg.keep_part_pixels else None
-        roi = _target_roi(observation, grounding) if cfg.cloud != "scene" else None
-        depth, dropped = clean_depth(observation.depth_m, self._cleaning,
-                                     support.residual_std_m if support is not None else None, keep=keep, roi=roi)
-        if cfg.depth_smoothing_px > 1 and cleaning_applies(observation.depth_m, self._cleaning):
-            depth = smooth_depth(depth, cfg.depth_smoothing_px,
-                                 support.residual_std_m if support is not None else None, roi)
-        filled = np.zeros(depth.shape, bool)
-        if grounding is not None and cfg.complete_part_depth and cleaning_applies(observation.depth_m,
-                                                                                  self._cleaning):
-            # a sensor loses thin / dark parts (a stem, a black grip): fill them from around the part
-            depth, filled = complete_mask_depth(depth, grounding.part_mask, grounding.object_mask)
+        depth, dropped, filled, support = self._sensor_depth(observation, grounding)
         cloud_obs = Observation(observation.rgb, depth, observation.intrinsics, observation.T_world_camera)
         valid = cloud_obs.valid_depth
         xyz = _xyz_image(depth, observation.intrinsics)  # back-projected once, indexed by every mask
