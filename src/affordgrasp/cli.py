@@ -14,11 +14,11 @@ import sys
 
 from .errors import AffordGraspError
 
-COMMANDS = ["objects", "scene", "reason", "plan", "demo", "bench", "serve", "perf"]
+COMMANDS = ["objects", "scene", "reason", "plan", "demo", "bench", "serve", "perf", "train-grounder", "eval-grounder"]
 
 
 def _load(name: str):
-    return importlib.import_module(f"affordgrasp.commands.{name}")
+    return importlib.import_module(f"affordgrasp.commands.{name.replace('-', '_')}")
 
 
 def build_parser() -> argparse.ArgumentParser:

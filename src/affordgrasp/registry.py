@@ -22,6 +22,7 @@ BACKENDS: dict[str, dict[str, str]] = {
         "oracle": "affordgrasp.grounding.oracle:OracleGrounder",
         "mask": "affordgrasp.grounding.mask:MaskGrounder",
         "transformers": "affordgrasp.grounding.hf:TransformersGrounder",
+        "learned": "affordgrasp.grounding.learned:LearnedGrounder",
     },
     "grasp": {
         "antipodal": "affordgrasp.grasping.antipodal:AntipodalGenerator",

@@ -1,0 +1,371 @@
+"""Learned part segmenter (grounder ``learned``): RGB-D in, per-pixel (category, part) out.
+
+The network (:class:`PartSegNet`) is a small fully convolutional encoder-decoder with additive
+skips. It sees the frame subsampled by :data:`DOWNSAMPLE` (320x240 for the benchmark's 640x480):
+three colour channels, the depth relative to the frame's median depth (in units of
+:data:`DEPTH_SCALE_M`) and a valid-depth channel, and predicts one of the classes of
+:mod:`affordgrasp.grounding.classes` per pixel.
+
+Grounding follows the paper's two steps. **Objects**: pixels whose background probability is
+under one half, cut at depth discontinuities (neighbours more than :data:`DEPTH_EDGE_M` apart),
+form connected components; each component takes the category with the largest summed
+probability, and a second category holding at least :data:`SPLIT_SHARE` of the component's
+pixels splits it (two touching objects). **Part**: inside the chosen object's region every pixel
+takes the most probable part of that object's category (the category's part probabilities,
+renormalised), and the asked part is kept. Masks are upsampled to the frame's resolution
+(bilinear on the working-grid masks, threshold one half). Scores: ``object`` is the mean category
+probability over the object's pixels, ``part`` the mean renormalised part probability over the
+part's pixels (0 when the part is not seen), plus ``object_pixels`` / ``part_pixels``.
+
+:meth:`LearnedGrounder.perceive` lists the objects found (category, pixels, confidence): the
+benchmark gives these labels to the reasoner instead of the simulator's (``candidates_source``
+``"perceived"``). The last frame's network output is cached, so perceive-then-ground runs the
+network once.
+"""
+
+from __future__ import annotations
+
+import zlib
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from ..errors import GroundingError, InputError
+from ..types import Affordance, Grounding, Observation
+from .classes import BACKGROUND, CLASSES, OBJECT_CATEGORIES, class_names
+
+#: Subsampling from the frame to the network's working grid.
+DOWNSAMPLE = 2
+#: Depth channel: (depth - median depth of the frame) / DEPTH_SCALE_M, clipped to +-DEPTH_CLIP.
+DEPTH_SCALE_M = 0.1
+DEPTH_CLIP = 4.0
+#: Neighbouring working-grid pixels further apart than this in depth belong to different objects.
+DEPTH_EDGE_M = 0.02
+#: A second category with at least this share of a component's pixels splits it.
+SPLIT_SHARE = 0.3
+#: Objects smaller than this on the working grid (pixels) are ignored.
+MIN_OBJECT_PX = 20
+CHECKPOINT_FORMAT = "affordgrasp-part-segmenter"
+CHECKPOINT_VERSION = 1
+#: The weights shipped in the package.
+DEFAULT_WEIGHTS = Path(__file__).resolve().parent.parent / "data" / "grounder" / "segmenter.pt"
+#: Channel widths of the shipped network (stem, then the four encoder stages).
+DEFAULT_WIDTHS = (8, 24, 40, 64, 96)
+
+
+def to_working(a: np.ndarray, downsample: int = DOWNSAMPLE) -> np.ndarray:
+    """Nearest-neighbour subsampling of an (H, W, ...) array to the network's working grid."""
+    d = int(downsample)
+    return np.ascontiguousarray(a[d // 2::d, d // 2::d])
+
+
+def network_input(rgb: np.ndarray, depth_m: np.ndarray) -> np.ndarray:
+    """(5, h, w) float32 network input from working-grid RGB (uint8) and depth (metres; 0/NaN = none)."""
+    depth = np.nan_to_num(np.asarray(depth_m, dtype=np.float32), nan=0.0)
+    valid = depth > 0
+    sample = depth[::4, ::4]
+    sample = sample[sample > 0]
+    med = float(np.median(sample)) if sample.size else (float(np.median(depth[valid])) if valid.any() else 1.0)
+    rel = np.where(valid, np.clip((depth - med) / DEPTH_SCALE_M, -DEPTH_CLIP, DEPTH_CLIP), 0.0)
+    x = np.empty((5,) + depth.shape, dtype=np.float32)
+    x[:3] = np.moveaxis(np.asarray(rgb, dtype=np.float32), -1, 0) / 255.0 - 0.5
+    x[3] = rel
+    x[4] = valid
+    return x
+
+
+def build_network(widths=DEFAULT_WIDTHS, n_classes: int | None = None):
+    """A :class:`PartSegNet` (torch is imported here, so importing this module stays light)."""
+    import torch
+    from torch import nn
+
+    n_classes = len(CLASSES) if n_classes is None else int(n_classes)
+
+    def block(cin, cout, stride=1):
+        return nn.Sequential(nn.Conv2d(cin, cout, 3, stride, 1, bias=False), nn.BatchNorm2d(cout),
+                             nn.ReLU(inplace=True))
+
+    class PartSegNet(nn.Module):
+        """Encoder (stride 1, 2, 4, 8, 16) and a decoder with additive skips back to stride 1."""
+
+        def __init__(self):
+            super().__init__()
+            w0, w1, w2, w3, w4 = (int(w) for w in widths)
+            self.widths = (w0, w1, w2, w3, w4)
+            self.e0 = block(5, w0)
+            self.e1 = block(w0, w1, 2)
+            self.e2 = nn.Sequential(block(w1, w2, 2), block(w2, w2))
+            self.e3 = nn.Sequential(block(w2, w3, 2), block(w3, w3))
+            self.e4 = nn.Sequential(block(w3, w4, 2), block(w4, w4))
+            self.l3, self.l2 = nn.Conv2d(w4, w3, 1), nn.Conv2d(w3, w2, 1)
+            self.l1, self.l0 = nn.Conv2d(w2, w1, 1), nn.Conv2d(w1, w0, 1)
+            self.d3, self.d2, self.d1, self.d0 = block(w3, w3), block(w2, w2), block(w1, w1), block(w0, w0)
+            self.head = nn.Conv2d(w0, n_classes, 1)
+
+        @staticmethod
+        def _up(x, like):
+            return nn.functional.interpolate(x, size=like.shape[-2:], mode="bilinear", align_corners=False)
+
+        def forward(self, x):
+            s0 = self.e0(x)
+            s1 = self.e1(s0)
+            s2 = self.e2(s1)
+            s3 = self.e3(s2)
+            y = self.e4(s3)
+            y = self.d3(self._up(self.l3(y), s3) + s3)
+            y = self.d2(self._up(self.l2(y), s2) + s2)
+            y = self.d1(self._up(self.l1(y), s1) + s1)
+            y = self.d0(self._up(self.l0(y), s0) + s0)
+            return self.head(y)
+
+    torch.manual_seed(0)
+    return PartSegNet()
+
+
+def save_checkpoint(path, net, meta: dict[str, Any], extra: dict[str, Any] | None = None) -> None:
+    """Write the network, its class list and ``meta`` (data, seeds, command, scores) to ``path``."""
+    import torch
+
+    doc = {"format": CHECKPOINT_FORMAT, "version": CHECKPOINT_VERSION, "classes": class_names(),
+           "widths": list(net.widths), "downsample": DOWNSAMPLE, "state_dict": net.state_dict(), "meta": meta}
+    doc.update(extra or {})
+    path = Path(path)
+    tmp = path.with_name(path.name + ".tmp")
+    torch.save(doc, tmp)
+    tmp.replace(path)
+
+
+def read_checkpoint(path) -> dict[str, Any]:
+    """The checkpoint document at ``path``; InputError (one line) when it is missing or not one."""
+    import torch
+
+    path = Path(path)
+    if not path.is_file():
+        raise InputError(f"grounder weights not found: {path}")
+    try:
+        doc = torch.load(path, map_location="cpu", weights_only=True)
+    except Exception as e:  # noqa: BLE001 - any unpickling failure means "not a checkpoint"
+        first = str(e).strip().splitlines()[0][:160] if str(e).strip() else type(e).__name__
+        raise InputError(f"{path} is not a readable grounder checkpoint ({first})") from None
+    if not isinstance(doc, dict) or doc.get("format") != CHECKPOINT_FORMAT:
+        raise InputError(f"{path} is not an affordgrasp part-segmenter checkpoint")
+    if doc.get("version") != CHECKPOINT_VERSION:
+        raise InputError(f"{path}: checkpoint version {doc.get('version')!r}, this affordgrasp reads "
+                         f"version {CHECKPOINT_VERSION}")
+    if list(doc.get("classes") or []) != class_names():
+        raise InputError(f"{path} was trained on another class list than this affordgrasp's "
+                         f"({len(doc.get('classes') or [])} vs {len(CLASSES)} classes)")
+    return doc
+
+
+def load_network(path=None):
+    """(network in eval mode, checkpoint document) from ``path`` (default: the shipped weights)."""
+    doc = read_checkpoint(DEFAULT_WEIGHTS if path is None else path)
+    net = build_network(doc["widths"])
+    try:
+        net.load_state_dict(doc["state_dict"])
+    except (RuntimeError, KeyError, TypeError) as e:
+        raise InputError(f"grounder checkpoint {path or DEFAULT_WEIGHTS}: weights do not fit the network "
+                         f"({str(e).splitlines()[0][:160]})") from None
+    net.eval()
+    return net, doc
+
+
+@dataclass
+class PerceivedObject:
+    """One object instance the segmenter found (masks on the working grid)."""
+
+    category: str
+    mask: np.ndarray
+    confidence: float
+
+    @property
+    def pixels(self) -> int:
+        return int(self.mask.sum())
+
+
+def _category_matrix() -> np.ndarray:
+    """(n_classes, 1 + n_categories) 0/1 matrix summing class probabilities per category (column 0 background)."""
+    m = np.zeros((len(CLASSES), 1 + len(OBJECT_CATEGORIES)), dtype=np.float32)
+    m[0, 0] = 1.0
+    for i, (cat, _) in enumerate(CLASSES[1:], start=1):
+        m[i, 1 + OBJECT_CATEGORIES.index(cat)] = 1.0
+    return m
+
+
+_CAT_MATRIX = _category_matrix()
+
+
+def _depth_cuts(depth: np.ndarray, edge_m: float = DEPTH_EDGE_M) -> np.ndarray:
+    """(h, w) bool: pixels with a valid neighbour more than ``edge_m`` nearer (the far side of a step is cut)."""
+    d = np.nan_to_num(depth.astype(np.float32), nan=0.0)
+    cut = np.zeros(d.shape, dtype=bool)
+    for a, b in ((d[:, 1:], d[:, :-1]), (d[1:, :], d[:-1, :])):
+        ok = (a > 0) & (b > 0)
+        step = ok & (np.abs(a - b) > edge_m)
+        far_a = step & (a > b)
+        far_b = step & (b > a)
+        if a.shape[1] != d.shape[1]:  # horizontal pairs
+            cut[:, 1:] |= far_a
+            cut[:, :-1] |= far_b
+        else:
+            cut[1:, :] |= far_a
+            cut[:-1, :] |= far_b
+    return cut
+
+
+def find_objects(probs: np.ndarray, depth: np.ndarray) -> list[PerceivedObject]:
+    """Object instances from class probabilities (h, w, n_classes) and working-grid depth (h, w)."""
+    from scipy import ndimage
+
+    catp = probs @ _CAT_MATRIX  # (h, w, 1 + n_cat): background, then each category
+    fg = catp[..., 0] < 0.5
+    comp, n = ndimage.label(fg & ~_depth_cuts(depth))
+    found: list[PerceivedObject] = []
+    if n == 0:
+        return found
+    best = np.zeros(fg.shape, dtype=np.int64)
+    best[fg] = np.argmax(catp[fg][:, 1:], axis=-1)
+    sizes = np.bincount(comp.ravel(), minlength=n + 1)
+    for k, sl in enumerate(ndimage.find_objects(comp), start=1):
+        if sl is None or sizes[k] < MIN_OBJECT_PX:
+            continue
+        region = np.zeros(fg.shape, dtype=bool)
+        region[sl] = comp[sl] == k
+        counts = np.bincount(best[region], minlength=len(OBJECT_CATEGORIES))
+        share = counts / counts.sum()
+        keep = [int(c) for c in np.argsort(-share) if share[c] >= SPLIT_SHARE and counts[c] >= MIN_OBJECT_PX]
+        if not keep:
+            keep = [int(np.argmax(counts))]
+        if len(keep) == 1:
+            parts = {keep[0]: region}
+        else:
+            sub = np.argmax(catp[..., 1 + np.asarray(keep)], axis=-1)
+            parts = {c: region & (sub == j) for j, c in enumerate(keep)}
+        for c, m in parts.items():
+            if m.sum() < MIN_OBJECT_PX:
+                continue
+            found.append(PerceivedObject(OBJECT_CATEGORIES[c], m, float(catp[..., 1 + c][m].mean())))
+    found.sort(key=lambda o: -o.pixels)
+    return found
+
+
+def _upsample_mask(mask: np.ndarray, shape: tuple[int, int], downsample: int) -> np.ndarray:
+    """Bilinear upsampling of a working-grid bool mask to the frame ``shape``, threshold 0.5."""
+    import torch
+
+    if not mask.any():
+        return np.zeros(shape, dtype=bool)
+    t = torch.from_numpy(mask.astype(np.float32))[None, None]
+    up = torch.nn.functional.interpolate(t, scale_factor=downsample, mode="bilinear", align_corners=False)[0, 0]
+    out = np.zeros(shape, dtype=bool)
+    h, w = min(shape[0], up.shape[0]), min(shape[1], up.shape[1])
+    out[:h, :w] = up[:h, :w].numpy() >= 0.5
+    return out
+
+
+class LearnedGrounder:
+    """Grounding with the learned part segmenter (CPU, one thread is enough).
+
+    Args:
+        weights: checkpoint path; default the weights shipped in the package
+            (``affordgrasp/data/grounder/segmenter.pt``, see its MODEL_CARD.md).
+        threads: torch intra-op threads used for the forward pass (None: leave torch's setting).
+    """
+
+    name = "learned"
+
+    def __init__(self, weights: str | Path | None = None, threads: int | None = None) -> None:
+        self.net, self.checkpoint = load_network(weights)
+        self.weights = str(DEFAULT_WEIGHTS if weights is None else weights)
+        self.downsample = int(self.checkpoint.get("downsample", DOWNSAMPLE))
+        self.threads = threads
+        self._cache: tuple[int, np.ndarray, np.ndarray, list[PerceivedObject]] | None = None
+
+    # ------------------------------------------------------------------ network
+    def _key(self, observation: Observation) -> int:
+        rgb = np.ascontiguousarray(observation.rgb)
+        depth = np.ascontiguousarray(observation.depth_m)
+        return zlib.crc32(depth.tobytes(), zlib.crc32(rgb.tobytes())) ^ hash(rgb.shape)
+
+    def probabilities(self, observation: Observation) -> tuple[np.ndarray, np.ndarray, list[PerceivedObject]]:
+        """(class probabilities (h, w, n_classes), working depth (h, w), objects found) for a frame."""
+        import torch
+
+        key = self._key(observation)
+        if self._cache is not None and self._cache[0] == key:
+            return self._cache[1], self._cache[2], self._cache[3]
+        rgb = np.asarray(observation.rgb)
+        if rgb.ndim != 3 or rgb.shape[2] != 3:
+            raise InputError(f"learned grounder needs an (H, W, 3) RGB image, got shape {rgb.shape}")
+        rgb_w = to_working(rgb, self.downsample)
+        depth_w = to_working(np.asarray(observation.depth_m, dtype=np.float32), self.downsample)
+        x = torch.from_numpy(network_input(rgb_w, depth_w))[None]
+        old = torch.get_num_threads()
+        if self.threads:
+            torch.set_num_threads(int(self.threads))
+        try:
+            with torch.inference_mode():
+                logits = self.net(x)[0].permute(1, 2, 0).contiguous()
+                probs = torch.softmax(logits, dim=-1).numpy()
+        finally:
+            if self.threads:
+                torch.set_num_threads(old)
+        objects = find_objects(probs, depth_w)
+        self._cache = (key, probs, depth_w, objects)
+        return probs, depth_w, objects
+
+    def perceive(self, observation: Observation) -> list[PerceivedObject]:
+        """The object instances found in the frame, largest first."""
+        return self.probabilities(observation)[2]
+
+    def labels(self, observation: Observation) -> list[str]:
+        """Sorted distinct categories found in the frame (what a detector hands the reasoner)."""
+        return sorted({o.category for o in self.perceive(observation)})
+
+    # ------------------------------------------------------------------ grounding
+    def ground(self, observation: Observation, affordance: Affordance,
+               context: dict[str, Any] | None = None) -> Grounding:
+        from ..sim.objects import spec_of
+        from .oracle import normalise_label
+
+        want = normalise_label(affordance.object)
+        if want not in OBJECT_CATEGORIES:
+            raise GroundingError(f"the learned grounder knows no object {affordance.object!r}; it segments: "
+                                 f"{', '.join(OBJECT_CATEGORIES)}")
+        probs, _depth, objects = self.probabilities(observation)
+        matches = [o for o in objects if o.category == want]
+        if not matches:
+            seen = sorted({o.category for o in objects})
+            raise GroundingError(f"object {affordance.object!r} is not in view; visible: "
+                                 f"{', '.join(seen) if seen else '(nothing)'} (learned grounder)")
+        obj = max(matches, key=lambda o: o.pixels * o.confidence)
+        parts = list(spec_of(want).parts)
+        want_part = normalise_label(affordance.part)
+        by_norm = {normalise_label(p): p for p in parts}
+        if want_part not in by_norm:
+            raise GroundingError(f"object {want!r} has no part {affordance.part!r}; its parts: {', '.join(parts)}")
+        idx = [CLASSES.index((want, p)) for p in parts]
+        pp = probs[..., idx]
+        pp = pp / np.maximum(pp.sum(-1, keepdims=True), 1e-8)
+        j = parts.index(by_norm[want_part])
+        part_w = obj.mask & (np.argmax(pp, axis=-1) == j)
+        shape = observation.depth_m.shape
+        object_mask = _upsample_mask(obj.mask, shape, self.downsample)
+        part_mask = _upsample_mask(part_w, shape, self.downsample) & object_mask
+        part_score = float(pp[..., j][part_w].mean()) if part_w.any() else 0.0
+        return Grounding(
+            object_box_xyxy=Grounding.box_from_mask(object_mask),
+            object_mask=object_mask,
+            part_mask=part_mask,
+            scores={"object": obj.confidence, "part": part_score, "object_pixels": float(object_mask.sum()),
+                    "part_pixels": float(part_mask.sum())},
+            object_label=f"{want} (learned, confidence {obj.confidence:.2f})",
+            part_label=f"{by_norm[want_part]} (learned{'' if part_mask.any() else ': not seen'})",
+        )
+
+
+__all__ = ["BACKGROUND", "LearnedGrounder", "PerceivedObject", "build_network", "find_objects", "load_network",
+           "network_input", "read_checkpoint", "save_checkpoint", "to_working"]

@@ -1,0 +1,185 @@
+"""The learned part segmenter: checkpoints, training code on a tiny model, seeds, grounding logic."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+torch = pytest.importorskip("torch")
+
+from affordgrasp.errors import GroundingError, InputError
+from affordgrasp.grounding import learned as L
+from affordgrasp.grounding import train as T
+from affordgrasp.grounding.classes import CLASS_INDEX, CLASSES
+from affordgrasp.types import Affordance, CameraIntrinsics, Observation
+
+TINY = (4, 4, 6, 6, 8)
+
+
+def _obs(h=48, w=64, depth=None):
+    K = CameraIntrinsics(w, h, 50.0, 50.0, w / 2 - 0.5, h / 2 - 0.5)
+    d = np.full((h, w), 0.8, dtype=np.float32) if depth is None else depth
+    return Observation(np.zeros((h, w, 3), dtype=np.uint8), d, K, np.eye(4))
+
+
+class _FixedNet:
+    """Stands in for the network: logits that make ``labels`` (working grid) the certain answer."""
+
+    def __init__(self, labels: np.ndarray):
+        onehot = np.eye(len(CLASSES), dtype=np.float32)[labels]  # (h, w, C)
+        self.logits = torch.from_numpy(np.moveaxis(onehot, -1, 0) * 20.0)[None]
+
+    def __call__(self, x):
+        assert x.shape[-2:] == self.logits.shape[-2:]
+        return self.logits
+
+
+def _grounder(labels: np.ndarray) -> L.LearnedGrounder:
+    g = L.LearnedGrounder.__new__(L.LearnedGrounder)
+    g.net, g.checkpoint, g.weights = _FixedNet(labels), {}, "test"
+    g.downsample, g.threads, g._cache = 2, None, None
+    return g
+
+
+def _cup_scene():
+    """Working grid 24x32: a cup (body + handle) on the table and a box, the box nearer the camera."""
+    lab = np.zeros((24, 32), dtype=np.int64)
+    lab[4:14, 4:12] = CLASS_INDEX[("cup", "body")]
+    lab[6:12, 12:15] = CLASS_INDEX[("cup", "handle")]
+    lab[14:22, 20:30] = CLASS_INDEX[("box", "body")]
+    depth = np.full((48, 64), 0.9, dtype=np.float32)
+    depth[8:28, 8:30] = 0.8
+    depth[28:44, 40:60] = 0.7
+    return lab, depth
+
+
+def test_grounder_masks_have_the_frame_shape_and_carry_confidence():
+    lab, depth = _cup_scene()
+    g = _grounder(lab)
+    obs = _obs(depth=depth)
+    res = g.ground(obs, Affordance("drink", "cup", "handle", "grasp"))
+    assert res.object_mask.shape == res.part_mask.shape == (48, 64)
+    assert res.part_mask.any() and not (res.part_mask & ~res.object_mask).any()
+    v, u = np.nonzero(res.part_mask)
+    assert 12 <= v.min() and v.max() < 24 and 24 <= u.min() and u.max() < 30  # the handle, upsampled x2
+    assert 0.99 < res.scores["object"] <= 1.0 and 0.99 < res.scores["part"] <= 1.0
+    assert res.scores["part_pixels"] == res.part_mask.sum()
+    assert sorted(g.labels(obs)) == ["box", "cup"]
+
+
+def test_grounder_raises_when_the_category_is_absent_or_unknown():
+    lab, depth = _cup_scene()
+    g = _grounder(lab)
+    with pytest.raises(GroundingError, match="not in view; visible: box, cup"):
+        g.ground(_obs(depth=depth), Affordance("", "kettle", "handle", ""))
+    with pytest.raises(GroundingError, match="knows no object"):
+        g.ground(_obs(depth=depth), Affordance("", "power drill", "handle", ""))
+    with pytest.raises(GroundingError, match="has no part"):
+        g.ground(_obs(depth=depth), Affordance("", "cup", "lid", ""))
+
+
+def test_depth_step_splits_two_touching_objects_of_one_category():
+    lab = np.zeros((24, 32), dtype=np.int64)
+    lab[4:20, 4:28] = CLASS_INDEX[("bowl", "body")]
+    depth = np.full((24, 32), 0.9, dtype=np.float32)
+    depth[4:20, 4:16] = 0.80
+    depth[4:20, 16:28] = 0.85  # 5 cm step between the two halves
+    probs = np.eye(len(CLASSES), dtype=np.float32)[lab]
+    found = L.find_objects(probs, depth)
+    assert [o.category for o in found] == ["bowl", "bowl"]
+    depth[4:20, 16:28] = 0.81  # 1 cm: one surface
+    assert len(L.find_objects(probs, depth)) == 1
+
+
+def test_training_seeds_never_reach_the_benchmark_range():
+    T.check_training_seeds([T.TRAIN_SEED_MIN, T.VAL_SEED_MIN + 5])
+    with pytest.raises(InputError, match="reserved for the benchmark"):
+        T.check_training_seeds([T.TRAIN_SEED_MIN, 49])
+    assert T.scene_plan(0)[2] == T.TRAIN_SEED_MIN
+    with pytest.raises(InputError):
+        T.scene_plan(0, seed_base=0)
+    with pytest.raises(InputError):
+        T.render_dataset("/nonexistent-never-created", 1, seed_base=10)
+
+
+def _tiny_data(n=3, h=24, w=32):
+    rng = np.random.default_rng(0)
+    return {"rgb": rng.integers(0, 255, (n, h, w, 3), dtype=np.uint8),
+            "depth": rng.uniform(0.7, 0.9, (n, h, w)).astype(np.float16),
+            "label": rng.integers(0, len(CLASSES), (n, h, w)).astype(np.uint8),
+            "seeds": np.arange(T.TRAIN_SEED_MIN, T.TRAIN_SEED_MIN + n)}
+
+
+@pytest.mark.slow
+def test_tiny_training_writes_a_loadable_checkpoint_and_resumes(tmp_path):
+    data = _tiny_data()
+    cfg = T.TrainConfig(epochs=1, batch=2, crop=(16, 16), widths=TINY)
+    out = T.train(data, tmp_path, cfg, val=data, progress=False, meta={"command": "test"})
+    assert len(out["history"]) == 1 and np.isfinite(out["history"][0]["loss"])
+    assert 0.0 <= out["history"][0]["val"]["pixel_accuracy"] <= 1.0
+    net, doc = L.load_network(tmp_path / "model.pt")
+    assert tuple(net.widths) == TINY and doc["meta"]["command"] == "test"
+    g = L.LearnedGrounder(tmp_path / "model.pt", threads=1)
+    probs, depth_w, _ = g.probabilities(_obs())
+    assert probs.shape == (24, 32, len(CLASSES)) and np.allclose(probs.sum(-1), 1.0, atol=1e-4)
+    cfg2 = T.TrainConfig(epochs=2, batch=2, crop=(16, 16), widths=TINY)
+    out2 = T.train(data, tmp_path, cfg2, resume=True, progress=False)
+    assert [h["epoch"] for h in out2["history"]] == [1, 2]
+    with pytest.raises(InputError, match="widths"):
+        T.train(data, tmp_path, T.TrainConfig(epochs=3, batch=2, crop=(16, 16), widths=(4, 4, 4, 4, 4)),
+                resume=True, progress=False)
+    with pytest.raises(InputError, match="no training state"):
+        T.train(data, tmp_path / "fresh", cfg, resume=True, progress=False)
+
+
+def test_bad_checkpoint_is_a_one_line_input_error(tmp_path):
+    bad = tmp_path / "bad.pt"
+    bad.write_bytes(b"not a checkpoint at all\n" * 10)
+    with pytest.raises(InputError) as e:
+        L.LearnedGrounder(bad)
+    assert "not a readable grounder checkpoint" in str(e.value) and "\n" not in str(e.value)
+    with pytest.raises(InputError, match="not found"):
+        L.LearnedGrounder(tmp_path / "missing.pt")
+    torch.save({"format": "something else"}, tmp_path / "other.pt")
+    with pytest.raises(InputError, match="not an affordgrasp part-segmenter"):
+        L.read_checkpoint(tmp_path / "other.pt")
+    from affordgrasp.cli import main
+
+    assert main(["eval-grounder", "--out", str(tmp_path / "o"), "--runs", "1", "--objects", "cup",
+                 "--settings", "single", "--weights", str(bad), "--no-progress"]) == 2
+
+
+def test_class_weights_downweight_frequent_classes():
+    labels = np.zeros((1, 10, 10), dtype=np.uint8)
+    labels[0, :2, :2] = 5
+    w = T.class_weights(labels)
+    assert w[0] < w[5] and w[7] == 1.0
+
+
+@pytest.mark.slow
+def test_rendered_training_scenes_label_the_parts(tmp_path):
+    shards = T.render_dataset(tmp_path, 2, progress=False, width=160, height=120)
+    data = T.load_shards(shards)
+    assert data["rgb"].shape == (2, 60, 80, 3) and data["label"].shape == (2, 60, 80)
+    assert list(data["seeds"]) == [T.TRAIN_SEED_MIN, T.TRAIN_SEED_MIN + 1]
+    setting, category, _ = T.scene_plan(0)
+    assert setting == "single" and category == "cup"
+    present = set(np.unique(data["label"][0]).tolist())
+    assert CLASS_INDEX[("cup", "body")] in present and present <= {0, *range(len(CLASSES))}
+    # cached: a second call reuses the shard without rendering
+    assert T.render_dataset(tmp_path, 2, progress=False, width=160, height=120) == shards
+
+
+@pytest.mark.slow
+def test_shipped_weights_find_the_cup_handle_in_a_benchmark_scene():
+    if not L.DEFAULT_WEIGHTS.is_file():
+        pytest.skip("no shipped weights in this checkout")
+    from affordgrasp.sim.scenes import make_scene
+
+    g = L.LearnedGrounder(threads=1)
+    with make_scene("single", "cup", 0) as scene:
+        r = scene.render()
+    res = g.ground(r.observation, Affordance("", "cup", "handle", ""))
+    gt = r.part_masks[(scene.target.instance_id, "handle")]
+    assert res.part_mask.shape == gt.shape
+    assert (res.part_mask & gt).sum() / (res.part_mask | gt).sum() >= 0.5
