@@ -6,10 +6,16 @@ import trimesh
 
 from affordgrasp import registry
 from affordgrasp.errors import ConfigError, InputError
-from affordgrasp.grasping.antipodal import AntipodalGenerator, estimate_table_height, fill_occluded
-from affordgrasp.grasping.base import GraspContext
+from affordgrasp.grasping.antipodal import (
+    AntipodalConfig,
+    AntipodalGenerator,
+    estimate_table_height,
+    fill_occluded,
+)
+from affordgrasp.grasping.base import REACH_DEFERRED, GraspContext
 from affordgrasp.grasping.collision import PANDA_HAND
 from affordgrasp.grasping.normals import estimate_normals, voxel_downsample
+from affordgrasp.grasping.selection import TopScoreSelector
 from affordgrasp.grasping.synthetic import (
     default_intrinsics,
     look_at_camera,
@@ -164,10 +170,29 @@ def test_reachability_callback_filters():
     sc = _box_scene()
     ctx = _ctx(sc, sc.instance_mask == 1)
     T_cw = invert_transform(sc.observation.T_world_camera)
-    ctx.extra["reachable"] = lambda T: (sc.observation.T_world_camera @ T)[0, 3] > 0.0  # only x > 0 in the world
+    calls = []
+
+    def reach(T):
+        calls.append(T)
+        return (sc.observation.T_world_camera @ T)[0, 3] > 0.0  # only x > 0 in the world
+
+    ctx.extra["reachable"] = reach
     g = AntipodalGenerator().propose(ctx)
     assert g.info["ik_checked"] > 0
-    assert len(g) == 0 or np.all((sc.observation.T_world_camera @ g.poses)[:, 0, 3] > 0.0)
+    ok = (sc.observation.T_world_camera @ g.poses)[:, 0, 3] > 0.0
+    # the best grasps are checked until enough are known reachable; the rest are left to the selector
+    deferred = g.info[REACH_DEFERRED]
+    if deferred == 0:
+        assert np.all(ok)
+    else:
+        assert ok.sum() >= AntipodalConfig().side_trigger
+    # no pose is checked twice (the answers are memoised on the context)
+    assert len({np.asarray(T).tobytes() for T in calls}) == len(calls)
+    # a selector puts a reachable grasp first: the first of its order that the check accepts
+    chosen = TopScoreSelector().select(g, None, sc.observation, ctx)
+    assert len(chosen) and (sc.observation.T_world_camera @ chosen.poses[0])[0, 3] > 0.0
+    eager = [k for k in np.argsort(-g.score, kind="stable") if ok[k]]
+    assert np.allclose(chosen.poses[0], g.poses[eager[0]])
     ctx.extra["reachable"] = lambda T: False
     none = AntipodalGenerator().propose(ctx)
     assert len(none) == 0 and "reachable" in none.info["reason"]

@@ -6,7 +6,7 @@ from scipy.spatial import cKDTree
 
 from affordgrasp import registry
 from affordgrasp.errors import InputError
-from affordgrasp.grasping.base import GraspContext
+from affordgrasp.grasping.base import REACH_DEFERRED, GraspContext
 from affordgrasp.grasping.selection import (
     GridSelector,
     PaperSelector,
@@ -143,3 +143,38 @@ def test_ours_rejects_a_finger_pad_on_another_part():
     # without the object context both grasps are on the part and the better score wins
     order2, _ = sel.rank(g, part, None, None)
     assert order2[0] == 0
+
+
+def _eager_then_select(selector, g, reach, gr, obs, part_pts):
+    """What the selector chose when the generator dropped every unreachable grasp beforehand."""
+    keep = np.flatnonzero([reach(T) for T in g.poses])
+    sub = g.index(keep)
+    return selector.select(sub, gr, obs, GraspContext(part_pts, obs.points_cam(), extra={"reachable": reach}))
+
+
+@pytest.mark.parametrize("blocked", ["none", "central", "all_on_part"])
+def test_deferred_reachability_chooses_what_the_eager_filter_would(blocked):
+    """A generator that leaves some reachability checks to the selector (``REACH_DEFERRED``) must
+    lead every selector to the same first grasp as checking everything first, including ours'
+    fall-back to grasps off the part when none on it is reachable."""
+    obs, obj, part = _obs_and_masks()
+    gr = Grounding(Grounding.box_from_mask(obj), obj, part)
+    part_pts = obs.points_cam(part)
+    c0 = part_pts.mean(axis=0)
+    on = part_pts[np.argsort(np.linalg.norm(part_pts - c0, axis=1))[[0, 5, 20]]]
+    off = np.array([_pixel_point(20, 30), _pixel_point(24, 32)])
+    centres = np.concatenate([off, on])
+    contacts = np.stack([np.stack([c, c]) for c in centres])
+    g = _grasps(list(centres), [0.99, 0.9, 0.5, 0.6, 0.7], contacts)
+    g.info[REACH_DEFERRED] = len(g)
+    bad = {"none": [], "central": [2], "all_on_part": [2, 3, 4]}[blocked]
+
+    def reach(T):
+        c = T[:3, 3] + 0.1034 * T[:3, 2]
+        return not any(np.allclose(c, centres[b]) for b in bad)
+
+    for sel in (PartContactSelector(), PaperSelector(), TopScoreSelector(), GridSelector()):
+        lazy = sel.select(g, gr, obs, GraspContext(part_pts, obs.points_cam(), extra={"reachable": reach}))
+        eager = _eager_then_select(sel, g, reach, gr, obs, part_pts)
+        assert np.allclose(lazy.poses[0], eager.poses[0]), (sel.name, blocked)
+        assert reach(lazy.poses[0])

@@ -197,16 +197,16 @@ def clean_depth(depth_m: np.ndarray, config: DepthCleaning | None = None,
     cfg = config or DepthCleaning()
     z = np.asarray(depth_m, dtype=np.float32)
     valid = np.isfinite(z) & (z > 0)
+    z = np.where(valid, z, np.float32(0))
+    dropped = np.zeros(z.shape, bool)
     if not cleaning_applies(z, cfg) or not valid.any():
-        return np.where(valid, z, 0).astype(np.float32), np.zeros(z.shape, bool)
+        return z, dropped
     from scipy.ndimage import maximum_filter, minimum_filter
-    z = np.where(valid, z, 0).astype(np.float32)
     H, W = z.shape
     v0, v1, u0, u1 = (0, H, 0, W) if roi is None else (max(0, int(roi[0])), min(H, int(roi[1])),
                                                         max(0, int(roi[2])), min(W, int(roi[3])))
     if v1 <= v0 or u1 <= u0:
-        return z, np.zeros(z.shape, bool)
-    out, dropped = z.copy(), np.zeros(z.shape, bool)
+        return z, dropped
     zs, valid_s = z[v0:v1, u0:u1], valid[v0:v1, u0:u1]
     sigma = float(noise_sigma_m) if noise_sigma_m is not None and np.isfinite(noise_sigma_m) else 0.0
     jump_m = max(cfg.jump_m, cfg.noise_jump * sigma)
@@ -234,8 +234,8 @@ def clean_depth(depth_m: np.ndarray, config: DepthCleaning | None = None,
     if keep is not None:
         drop_s &= ~np.asarray(keep, bool)[v0:v1, u0:u1]
     dropped[v0:v1, u0:u1] = drop_s
-    out[dropped] = 0.0
-    return out, dropped
+    zs[drop_s] = 0.0  # a view of z: the window's dropped pixels become holes
+    return z, dropped
 
 
 def snap_mask(mask: np.ndarray, depth_m: np.ndarray, grow_px: int = 6, max_step_m: float = 0.004,

@@ -222,15 +222,43 @@ def _target_roi(observation: Observation, grounding: Grounding | None,
     return vs.min() - mv, vs.max() + mv + 1, us.min() - mu, us.max() + mu + 1
 
 
-def _xyz_image(depth_m: np.ndarray, K) -> np.ndarray:
+def _xyz_image(depth_m: np.ndarray, K, window: tuple[int, int, int, int] | None = None) -> np.ndarray:
     """(H, W, 3) float64 camera-frame point of every pixel (the same arithmetic, and so the same
-    values, as :func:`affordgrasp.types.depth_to_points_cam`; only valid pixels mean anything)."""
-    z = np.asarray(depth_m, dtype=np.float32).astype(np.float64)
-    u = np.arange(z.shape[1])
-    v = np.arange(z.shape[0])
+    values, as :func:`affordgrasp.types.depth_to_points_cam`; only valid pixels mean anything).
+    ``window`` (v0, v1, u0, u1): only those rows and columns, (v1 - v0, u1 - u0, 3)."""
+    v0, v1, u0, u1 = window if window is not None else (0, depth_m.shape[0], 0, depth_m.shape[1])
+    z = np.asarray(depth_m[v0:v1, u0:u1], dtype=np.float32).astype(np.float64)
+    u = np.arange(u0, u1)
+    v = np.arange(v0, v1)
     x = (u[None, :] - K.cx) * z / K.fx
     y = (v[:, None] - K.cy) * z / K.fy
     return np.stack([x, y, z], axis=-1)
+
+
+def _mask_window(mask: np.ndarray) -> tuple[int, int, int, int]:
+    """(v0, v1, u0, u1) the bounding rows / columns of a non-empty (H, W) bool mask."""
+    rows = np.flatnonzero(mask.any(axis=1))
+    cols = np.flatnonzero(mask.any(axis=0))
+    return int(rows[0]), int(rows[-1]) + 1, int(cols[0]), int(cols[-1]) + 1
+
+
+def _box_window(lo: np.ndarray, hi: np.ndarray, K, shape: tuple[int, int]) -> tuple[int, int, int, int]:
+    """(v0, v1, u0, u1): the pixels onto which the camera-frame box [lo, hi] projects (all of them:
+    x / z and y / z are extreme at the box's corners); the whole image when the box reaches the
+    camera's plane."""
+    H, W = shape
+    z0, z1 = float(lo[2]), float(hi[2])
+    if not z0 > 1e-3:
+        return 0, H, 0, W
+
+    def span(a: float, b: float, f: float, c: float, n: int) -> tuple[int, int]:
+        lo_r = a / z1 if a >= 0 else a / z0
+        hi_r = b / z0 if b >= 0 else b / z1
+        return max(0, int(np.floor(f * lo_r + c)) - 1), min(n, int(np.ceil(f * hi_r + c)) + 2)
+
+    u0, u1 = span(float(lo[0]), float(hi[0]), K.fx, K.cx, W)
+    v0, v1 = span(float(lo[1]), float(hi[1]), K.fy, K.cy, H)
+    return v0, max(v0, v1), u0, max(u0, u1)
 
 
 def scene_cloud_without_support(points_cam: np.ndarray, T_world_camera: np.ndarray | None,
@@ -307,7 +335,9 @@ class Pipeline:
         noise = support.residual_std_m if support is not None else None
         keep = grounding.part_mask if grounding is not None and cfg.keep_part_pixels else None
         roi = _target_roi(observation, grounding) if cfg.cloud != "scene" else None
-        depth, dropped = clean_depth(observation.depth_m, self._cleaning, noise, keep=keep, roi=roi)
+        # the decision is made once here: the cleaning need not look at the holes again
+        depth, dropped = clean_depth(observation.depth_m, replace(self._cleaning, enabled=sensor_like), noise,
+                                     keep=keep, roi=roi)
         filled = np.zeros(depth.shape, bool)
         if sensor_like and cfg.depth_smoothing_px > 1:
             depth = smooth_depth(depth, cfg.depth_smoothing_px, noise, roi)
@@ -315,6 +345,21 @@ class Pipeline:
             # a sensor loses thin / dark parts (a stem, a black grip): fill them from around the part
             depth, filled = complete_mask_depth(depth, grounding.part_mask, grounding.object_mask)
         return depth, dropped, filled, support
+
+    def _scene_window(self, target_mask: np.ndarray, depth: np.ndarray, K,
+                      T_support: np.ndarray | None) -> tuple[int, int, int, int] | None:
+        """The pixels whose points can matter to the generator: those of the target's box (the
+        object's and the part's points) grown by the generator's ``scene_margin_m`` (its own crop
+        of the scene around the target) plus 2 cm; None (the whole image) for the object-agnostic
+        cloud, for a generator that declares no margin, or without an up direction (a generator may
+        then look for the table in the whole scene)."""
+        margin = getattr(self.generator, "scene_margin_m", None)
+        if self.config.cloud == "scene" or margin is None or T_support is None or not target_mask.any():
+            return None
+        mw = _mask_window(target_mask)
+        pts = _xyz_image(depth, K, mw)[target_mask[mw[0]:mw[1], mw[2]:mw[3]]]
+        grow = float(margin) + 0.02
+        return _box_window(pts.min(axis=0) - grow, pts.max(axis=0) + grow, K, depth.shape)
 
     def plan(self, observation: Observation, instruction: str, candidates: Sequence[str] | None = None,
              grounding_context: dict[str, Any] | None = None, reasoner=None, grounder=None,
@@ -347,23 +392,29 @@ class Pipeline:
         depth, dropped, filled, support = self._sensor_depth(observation, grounding)
         cloud_obs = Observation(observation.rgb, depth, observation.intrinsics, observation.T_world_camera)
         valid = cloud_obs.valid_depth
-        xyz = _xyz_image(depth, observation.intrinsics)  # back-projected once, indexed by every mask
-        scene_pts = xyz[valid]
-        snap = 0
-        if grounding is not None:
-            snap = cfg.mask_snap_px
-            if snap is None:  # 6 px at 1280 px wide, in proportion for other sizes; none for exact masks
-                snap = 0 if cfg.grounder == "oracle" else int(round(6 * observation.intrinsics.width / 1280))
-            obj_mask = snap_mask(grounding.object_mask, depth, snap) & valid
-            part_mask = snap_mask(grounding.part_mask, depth, snap, within=obj_mask | grounding.part_mask) & valid
-            object_pts = xyz[obj_mask] if obj_mask.any() else np.zeros((0, 3))
-            part_pts = xyz[part_mask] if part_mask.any() else np.zeros((0, 3))
-        else:
-            object_pts = part_pts = None
+        K = observation.intrinsics
         T_support = observation.T_world_camera
         support_source = "camera_pose" if T_support is not None else "none"
         if T_support is None and cfg.estimate_support and support is not None:
             T_support, support_source = support.T_support_camera(), "plane_fit"
+        snap = 0
+        window = None  # the pixels back-projected: the whole image, or the scene the generator uses
+        if grounding is not None:
+            snap = cfg.mask_snap_px
+            if snap is None:  # 6 px at 1280 px wide, in proportion for other sizes; none for exact masks
+                snap = 0 if cfg.grounder == "oracle" else int(round(6 * K.width / 1280))
+            obj_mask = snap_mask(grounding.object_mask, depth, snap) & valid
+            part_mask = snap_mask(grounding.part_mask, depth, snap, within=obj_mask | grounding.part_mask) & valid
+            window = self._scene_window(obj_mask | part_mask, depth, K, T_support)
+        win = window or (0, depth.shape[0], 0, depth.shape[1])
+        xyz = _xyz_image(depth, K, win)  # back-projected once, indexed by every mask
+        sub = (slice(win[0], win[1]), slice(win[2], win[3]))
+        scene_pts = xyz[valid[sub]]
+        if grounding is not None:
+            object_pts = xyz[obj_mask[sub]] if obj_mask.any() else np.zeros((0, 3))
+            part_pts = xyz[part_mask[sub]] if part_mask.any() else np.zeros((0, 3))
+        else:
+            object_pts = part_pts = None
         if cfg.cloud == "scene" or grounding is None:
             target_pts = scene_cloud_without_support(scene_pts, observation.T_world_camera, cfg.workspace_world,
                                                      cfg.remove_support_plane)

@@ -39,7 +39,7 @@ from scipy.spatial import cKDTree
 
 from ..errors import ConfigError, InputError
 from ..types import GRIPPER_DEPTH_M, GRIPPER_MAX_WIDTH_M, Grasps
-from .base import GraspContext, reachability
+from .base import REACH_DEFERRED, GraspContext, reachability
 from .collision import PANDA_HAND, evaluate_candidates, lowest_point_z, palm_and_sweep_collision
 from .normals import as_cloud, estimate_normals, voxel_downsample
 
@@ -314,6 +314,12 @@ class AntipodalGenerator:
         if unknown:
             raise ConfigError(f"antipodal: unknown option(s) {', '.join(unknown)}; known: {', '.join(sorted(known))}")
         self.config = AntipodalConfig(**config)
+
+    @property
+    def scene_margin_m(self) -> float:
+        """How far around the target's box the scene points are used (metres, per axis): the
+        pipeline need not back-project the rest of the image."""
+        return float(self.config.scene_crop_m)
 
     # ------------------------------------------------------------------
     def propose(self, context: GraspContext) -> Grasps:
@@ -603,19 +609,31 @@ class AntipodalGenerator:
         poses[:, 3, 3] = 1.0
         out = Grasps(poses, width, score, contacts, "camera")
         reach = reachability(context)
-        n_checked = 0
+        n_checked = n_deferred = 0
         if reach is not None and cfg.ik_checks > 0:
-            ok = []
-            for k in np.argsort(-out.score, kind="stable")[: cfg.ik_checks]:
+            # the best ``ik_checks`` by score, unreachable ones dropped. Checked lazily: once
+            # ``side_trigger`` of them are known reachable (no further frames are needed), the
+            # rest stay unchecked and the selector checks them in its own order
+            # (:func:`reachable_first`), so IK runs only on grasps that could be chosen
+            top = np.argsort(-out.score, kind="stable")[: cfg.ik_checks]
+            keep_k: list[int] = []
+            n_ok = 0
+            for pos, k in enumerate(top):
+                if n_ok >= max(cfg.side_trigger, 1):
+                    keep_k.extend(int(t) for t in top[pos:])
+                    n_deferred = len(top) - pos
+                    break
                 n_checked += 1
                 if reach(out.poses[k]):
-                    ok.append(int(k))
-            if not ok:
+                    keep_k.append(int(k))
+                    n_ok += 1
+            if not keep_k:
                 g_empty = self._empty(f"no reachable grasp among the best {n_checked}", t0)
                 g_empty.info.update(counts)
                 return g_empty
-            out = out.index(np.asarray(ok))
+            out = out.index(np.asarray(keep_k))
         counts["ik_checked"] = n_checked
+        counts[REACH_DEFERRED] = n_deferred
         out.info.update(counts)
         out.info.update({"open_margin_m": cfg.open_margin_m, "generator": self.name,
                          "from_pairs": int((source[idx][keep] == 0).sum()),

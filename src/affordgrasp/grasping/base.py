@@ -22,6 +22,9 @@ class GraspContext:
     points_cam: (N, 3) target points (camera frame) on which grasps are wanted
     (the masked cloud). scene_points_cam: (M, 3) the whole scene cloud for
     collision checks. T_world_camera: camera pose, when known (gives gravity).
+    reach_memo: the answers of the reachability callback so far (pose bytes -> bool, and the
+    callback they came from under "callback"), shared
+    by the generator and the selector of one plan so that no pose is checked twice.
     """
 
     points_cam: np.ndarray
@@ -29,22 +32,61 @@ class GraspContext:
     T_world_camera: np.ndarray | None = None
     object_points_cam: np.ndarray | None = None
     extra: dict[str, Any] = field(default_factory=dict)
+    reach_memo: dict[Any, Any] = field(default_factory=dict, repr=False, compare=False)
+
+
+#: ``Grasps.info`` key: how many of the returned grasps the generator left for the selector to
+#: check for reachability (it checked the best ones only until it knew enough; see
+#: :func:`reachable_first`).
+REACH_DEFERRED = "reach_deferred"
+
+
+def _pose_key(pose: np.ndarray) -> bytes:
+    return np.ascontiguousarray(pose, dtype=float).tobytes()
 
 
 def reachability(context: GraspContext | None) -> Callable[[np.ndarray], bool] | None:
     """``context.extra["reachable"]`` (pose -> bool) wrapped so that a callback that raises counts
-    as reachable (a broken check must not lose the grasps); None when there is no callback."""
+    as reachable (a broken check must not lose the grasps) and that each pose is checked once per
+    context (``context.reach_memo``); None when there is no callback."""
     reach = context.extra.get("reachable") if context is not None and isinstance(context.extra, dict) else None
     if not callable(reach):
         return None
+    memo = context.reach_memo
+    if memo.get("callback") is not reach:  # answers of another callback do not hold for this one
+        memo.clear()
+        memo["callback"] = reach
 
     def safe(pose: np.ndarray) -> bool:
-        try:
-            return bool(reach(pose))
-        except Exception:  # noqa: BLE001 - see the docstring
-            return True
+        key = _pose_key(pose)
+        if key not in memo:
+            try:
+                memo[key] = bool(reach(pose))
+            except Exception:  # noqa: BLE001 - see the docstring
+                memo[key] = True
+        return memo[key]
 
     return safe
+
+
+def reachable_first(grasps: Grasps, order: np.ndarray, context: GraspContext | None
+                    ) -> tuple[np.ndarray, bool]:
+    """Resolve the reachability the generator deferred (``grasps.info[REACH_DEFERRED]`` > 0).
+
+    Walks ``order`` (indices into ``grasps``), checking each grasp with the context's
+    reachability callback (memoised: grasps the generator confirmed cost nothing) and
+    dropping those that fail, up to the first that passes. Returns (the new order, whether a
+    reachable grasp was found). The first grasp of the new order is then the one the
+    generator's full filter followed by the same ranking would have put first; grasps after
+    it may be unchecked. Without deferred grasps or a callback ``order`` is returned as is."""
+    order = np.asarray(order, dtype=int)
+    reach = reachability(context)
+    if reach is None or not grasps.info.get(REACH_DEFERRED):
+        return order, True
+    for k, gi in enumerate(order):
+        if reach(grasps.poses[gi]):
+            return order[k:], True
+    return order[:0], False
 
 
 @runtime_checkable

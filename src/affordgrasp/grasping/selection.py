@@ -24,7 +24,7 @@ from scipy.spatial import cKDTree
 
 from ..errors import InputError
 from ..types import Grasps, Grounding, Observation
-from .base import GraspContext, reachability
+from .base import REACH_DEFERRED, GraspContext, reachability, reachable_first
 from .collision import PANDA_HAND
 
 
@@ -88,7 +88,8 @@ class TopScoreSelector:
         early = _check(grasps, self.name)
         if early is not None:
             return early
-        return _finish(grasps, np.argsort(-grasps.score, kind="stable"), self.name)
+        order, _ = reachable_first(grasps, np.argsort(-grasps.score, kind="stable"), context)
+        return _finish(grasps, order, self.name)
 
 
 class PaperSelector:
@@ -112,7 +113,8 @@ class PaperSelector:
         centroid = pts.mean(axis=0)
         d = np.maximum(np.linalg.norm(grasps.centers - centroid, axis=1), self.min_distance_m)
         ratio = grasps.score / d
-        return _finish(grasps, np.argsort(-ratio, kind="stable"), self.name,
+        order, _ = reachable_first(grasps, np.argsort(-ratio, kind="stable"), context)
+        return _finish(grasps, order, self.name,
                        part_centroid_cam=centroid.tolist())
 
 
@@ -161,7 +163,8 @@ class GridSelector:
         goal = self.goal_pixel(grounding)
         uv = observation.intrinsics.project(grasps.centers)
         d = np.linalg.norm(uv - goal, axis=1)
-        return _finish(grasps, np.lexsort((-grasps.score, d)), self.name, goal_pixel=goal.tolist())
+        order, _ = reachable_first(grasps, np.lexsort((-grasps.score, d)), context)
+        return _finish(grasps, order, self.name, goal_pixel=goal.tolist())
 
 
 class PartContactSelector:
@@ -195,6 +198,29 @@ class PartContactSelector:
     def rank(self, grasps: Grasps, part_pts: np.ndarray, T_world_camera: np.ndarray | None,
              object_pts: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
         """(order, blended score) over the grasps that pass the on-part filter (all if none pass)."""
+        on_part, blended = self._score(grasps, part_pts, object_pts)
+        pool = np.flatnonzero(on_part) if on_part.any() else np.arange(len(grasps))
+        order = pool[np.argsort(-blended[pool], kind="stable")]
+        return order, blended
+
+    def _ranked_reachable(self, grasps: Grasps, part_pts: np.ndarray, object_pts: np.ndarray | None,
+                          context: GraspContext | None) -> np.ndarray:
+        """:meth:`rank` over the grasps that are reachable when the generator deferred the check:
+        the on-part pool walked in order until one is reachable; when none of the on-part grasps
+        is, the reachable set has none on the part and the pool is every grasp."""
+        on_part, blended = self._score(grasps, part_pts, object_pts)
+        by_blend = np.argsort(-blended, kind="stable")
+        if on_part.any():
+            order, found = reachable_first(grasps, by_blend[on_part[by_blend]], context)
+            if found:
+                return order
+            by_blend = by_blend[~on_part[by_blend]]
+        order, _ = reachable_first(grasps, by_blend, context)
+        return order
+
+    def _score(self, grasps: Grasps, part_pts: np.ndarray, object_pts: np.ndarray | None
+               ) -> tuple[np.ndarray, np.ndarray]:
+        """(on-part and pads clear (N,) bool, blended score (N,))."""
         tree = cKDTree(part_pts)
         c = grasps.contacts
         known = np.all(np.isfinite(c), axis=(1, 2))
@@ -216,10 +242,7 @@ class PartContactSelector:
                 d_other, _ = other_tree.query(grasps.centers, k=1)
                 blended = np.where(d_other >= self.min_clearance_m, blended, self.crowded_factor * blended)
                 pads_clear = ~self._pads_touch(grasps, other, other_tree)
-        on_part &= pads_clear
-        pool = np.flatnonzero(on_part) if on_part.any() else np.arange(len(grasps))
-        order = pool[np.argsort(-blended[pool], kind="stable")]
-        return order, blended
+        return on_part & pads_clear, blended
 
     def _pads_touch(self, grasps: Grasps, other: np.ndarray, other_tree: cKDTree) -> np.ndarray:
         """(N,) True where a point of the object's other parts lies in the volume a finger pad
@@ -257,7 +280,10 @@ class PartContactSelector:
         T_wc = context.T_world_camera if context is not None and context.T_world_camera is not None \
             else getattr(observation, "T_world_camera", None)
         obj_pts = context.object_points_cam if context is not None else None
-        order, _ = self.rank(grasps, pts, T_wc, obj_pts)
+        if grasps.info.get(REACH_DEFERRED) and reachability(context) is not None:
+            order = self._ranked_reachable(grasps, pts, obj_pts, context)
+        else:
+            order, _ = self.rank(grasps, pts, T_wc, obj_pts)
         reachable = reachability(context)
         checked = 0
         if reachable is not None and len(order):
