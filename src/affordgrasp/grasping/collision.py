@@ -66,21 +66,66 @@ PANDA_HAND = GripperModel()
 
 
 def _local_pairs(tree: cKDTree, pts: np.ndarray, R: np.ndarray, centres: np.ndarray,
-                 probe_z_m: float, radius_m: float):
+                 probe_z_m: float, radius_m: float, y_max: float, z_lo: float, z_hi: float,
+                 cell_m: float = 0.02):
     """Scene points near each candidate, in that candidate's fingertip frame.
 
-    Finds the points within ``radius_m`` of ``centre + probe_z_m * approach``
-    and returns (cand (P,), idx (P,), local (P, 3)) sorted by candidate.
+    The points within ``radius_m`` of each candidate's probe (``centre + probe_z_m * approach``)
+    that lie in the slab |y| < ``y_max``, ``z_lo`` < z < ``z_hi`` of its fingertip frame (every
+    test of the callers needs both). Returns (cand (P,), idx (P,), local (P, 3)), grouped by
+    centre cell.
+
+    Candidates come in families around nearby centres (the approach angles about a pair's closing
+    axis, the closing angles and depths at a seed, the side azimuths): they are grouped by the
+    ``cell_m`` cube their centre falls in, the scene is queried and gathered once per group (the
+    points within ``radius_m + |probe_z_m|`` + the group's spread of its mean centre hold every
+    point within ``radius_m`` of each member's probe) and a group is brought into its members'
+    frames with one matrix product.
     """
-    probes = centres + probe_z_m * R[:, :, 2]
-    pairs = cKDTree(probes).sparse_distance_matrix(tree, radius_m, output_type="ndarray")
+    C = len(centres)
+    empty = (np.zeros(0, np.int64), np.zeros(0, np.int64), np.zeros((0, 3)))
+    if C == 0:
+        return empty
+    key = np.floor(centres / cell_m).astype(np.int64)
+    _, inverse = np.unique(key, axis=0, return_inverse=True)
+    inverse = np.asarray(inverse).reshape(-1)
+    n_groups = int(inverse.max()) + 1
+    count = np.bincount(inverse, minlength=n_groups)
+    mean = np.zeros((n_groups, 3))
+    np.add.at(mean, inverse, centres)
+    mean /= count[:, None]
+    spread = float(np.max(np.linalg.norm(centres - mean[inverse], axis=1)))
+    members = np.argsort(inverse, kind="stable")
+    starts = np.r_[0, np.cumsum(count)]
+    pairs = cKDTree(mean).sparse_distance_matrix(tree, radius_m + abs(probe_z_m) + spread + 1e-9,
+                                                 output_type="ndarray")
     if len(pairs) == 0:
-        return np.zeros(0, np.int64), np.zeros(0, np.int64), np.zeros((0, 3))
-    cand = pairs["i"].astype(np.int64)
-    idx = pairs["j"].astype(np.int64)
-    d = pts[idx] - centres[cand]
-    local = np.einsum("pi,pij->pj", d, R[cand])
-    return cand, idx, local
+        return empty
+    order = np.argsort(pairs["i"], kind="stable")
+    idx_all = pairs["j"][order].astype(np.int64)
+    g_starts = np.r_[0, np.cumsum(np.bincount(pairs["i"][order], minlength=n_groups))]
+    offsets = np.einsum("ci,cij->cj", centres, R)          # each candidate's centre in its own frame
+    r2 = radius_m * radius_m
+    out_c, out_i, out_l = [], [], []
+    for g in range(n_groups):
+        a, b = g_starts[g], g_starts[g + 1]
+        if a == b:
+            continue
+        sel = idx_all[a:b]
+        ks = members[starts[g]:starts[g + 1]]
+        M = R[ks].transpose(1, 0, 2).reshape(3, 3 * len(ks))   # [R_k0 | R_k1 | ...] side by side
+        L = (pts[sel] @ M).reshape(len(sel), len(ks), 3) - offsets[ks][None, :, :]
+        zz = L[:, :, 2]
+        keep = ((np.abs(L[:, :, 1]) < y_max) & (zz > z_lo) & (zz < z_hi)
+                & (L[:, :, 0] ** 2 + L[:, :, 1] ** 2 + (zz - probe_z_m) ** 2 <= r2))
+        n_i, k_i = np.nonzero(keep)
+        if len(n_i):
+            out_c.append(ks[k_i])
+            out_i.append(sel[n_i])
+            out_l.append(L[n_i, k_i])
+    if not out_c:
+        return empty
+    return np.concatenate(out_c), np.concatenate(out_i), np.concatenate(out_l)
 
 
 def evaluate_candidates(R: np.ndarray, centres: np.ndarray, scene_pts: np.ndarray,
@@ -130,7 +175,9 @@ def evaluate_candidates(R: np.ndarray, centres: np.ndarray, scene_pts: np.ndarra
     zc = 0.5 * (fz0 + fz1)
     reach_x = hw + model.finger_thickness_m + clr
     radius = float(np.sqrt(reach_x ** 2 + (fy + clr) ** 2 + (0.5 * (fz1 - fz0) + clr) ** 2))
-    cand, idx, loc = _local_pairs(tree, S, R, centres, zc, radius)
+    # every test below needs |y| < fy + clr and fz0 - clr < z < fz1 + clr: only that slab is kept
+    cand, idx, loc = _local_pairs(tree, S, R, np.asarray(centres, float), zc, radius,
+                                  fy + clr, fz0 - clr, fz1 + clr)
     if len(cand) == 0:
         return out
     x, y, z = loc[:, 0], loc[:, 1], loc[:, 2]
@@ -147,15 +194,18 @@ def evaluate_candidates(R: np.ndarray, centres: np.ndarray, scene_pts: np.ndarra
     np.maximum.at(xmax, cand, xr2)
     is_min = region & (x == xmin[cand])
     is_max = region & (x == xmax[cand])
+    # the contact's point index; of points at exactly the same extreme, the highest index
     i_neg = -np.ones(C, int)
     i_pos = -np.ones(C, int)
-    i_neg[cand[is_min]] = idx[is_min]
-    i_pos[cand[is_max]] = idx[is_max]
+    np.maximum.at(i_neg, cand[is_min], idx[is_min])
+    np.maximum.at(i_pos, cand[is_max], idx[is_max])
     cz = np.zeros(C)
     cz_neg = np.zeros(C)
     cz_pos = np.zeros(C)
-    cz_neg[cand[is_min]] = z[is_min]
-    cz_pos[cand[is_max]] = z[is_max]
+    at_neg = is_min & (idx == i_neg[cand])
+    at_pos = is_max & (idx == i_pos[cand])
+    cz_neg[cand[at_neg]] = z[at_neg]
+    cz_pos[cand[at_pos]] = z[at_pos]
     cz = 0.5 * (cz_neg + cz_pos)
     width = np.where(has, xmax - xmin, 0.0)
     mid = np.where(has, 0.5 * (xmin + xmax), 0.0)
@@ -196,7 +246,9 @@ def palm_and_sweep_collision(R: np.ndarray, centres: np.ndarray, open_m: np.ndar
     zc = 0.5 * (z_lo + z_hi)
     radius = float(np.sqrt((model.palm_half_x_m + clr) ** 2 + (model.palm_half_y_m + clr) ** 2
                            + (0.5 * (z_hi - z_lo)) ** 2))
-    cand, _, loc = _local_pairs(tree, S, R, centres, zc, radius)
+    # palm and sweep both lie within |y| < palm_half_y + clr and z_lo < z < z_hi
+    cand, _, loc = _local_pairs(tree, S, R, np.asarray(centres, float), zc, radius,
+                                model.palm_half_y_m + clr, z_lo - 1e-9, z_hi + 1e-9)
     if len(cand) == 0:
         return np.zeros(C, bool)
     x, y, z = loc[:, 0], loc[:, 1], loc[:, 2]
