@@ -235,6 +235,16 @@ def _xyz_image(depth_m: np.ndarray, K, window: tuple[int, int, int, int] | None 
     return np.stack([x, y, z], axis=-1)
 
 
+def _grid_points(depth_m: np.ndarray, K, step: int) -> np.ndarray:
+    """(N, 3) camera-frame points of the valid pixels of every ``step``-th row and column, in
+    row-major order (the same points as ``depth_to_points_cam`` over that grid mask)."""
+    z = np.asarray(depth_m, dtype=np.float32)[::step, ::step]
+    v, u = np.nonzero(np.isfinite(z) & (z > 0))
+    zz = z[v, u].astype(np.float64)
+    v, u = v * step, u * step
+    return np.stack([(u - K.cx) * zz / K.fx, (v - K.cy) * zz / K.fy, zz], axis=1)
+
+
 def _mask_window(mask: np.ndarray) -> tuple[int, int, int, int]:
     """(v0, v1, u0, u1) the bounding rows / columns of a non-empty (H, W) bool mask."""
     rows = np.flatnonzero(mask.any(axis=1))
@@ -329,9 +339,7 @@ class Pipeline:
         support = None
         if sensor_like or (cfg.estimate_support and observation.T_world_camera is None):
             # every 3rd pixel of every 3rd row: the plane needs a few thousand points, not all
-            grid = np.zeros(observation.depth_m.shape, bool)
-            grid[::3, ::3] = True
-            support = estimate_support(observation.points_cam(grid))
+            support = estimate_support(_grid_points(observation.depth_m, observation.intrinsics, 3))
         noise = support.residual_std_m if support is not None else None
         keep = grounding.part_mask if grounding is not None and cfg.keep_part_pixels else None
         roi = _target_roi(observation, grounding) if cfg.cloud != "scene" else None

@@ -349,10 +349,7 @@ class AntipodalGenerator:
             scene = target
         lo = tgt.min(axis=0) - cfg.scene_crop_m
         hi = tgt.max(axis=0) + cfg.scene_crop_m
-        keep = (scene[:, 2] >= lo[2]) & (scene[:, 2] <= hi[2])
-        scene = scene[keep]
-        keep = (scene[:, 0] >= lo[0]) & (scene[:, 0] <= hi[0]) & (scene[:, 1] >= lo[1]) & (scene[:, 1] <= hi[1])
-        scene = scene[keep]
+        scene = scene[np.all((scene >= lo) & (scene <= hi), axis=1)]
         noisy, low_target = False, np.zeros((0, 3))
         table_z = context.extra.get("table_z_world") if isinstance(context.extra, dict) else None
         if table_z is None:
@@ -467,12 +464,14 @@ class AntipodalGenerator:
                     R_list.append(Rk)
                     c_list.append(pp + dep * zz)
                     src_list.append(np.ones(len(pp), int))
-        # horizontal approaches from several azimuths, closing horizontal (parts under overhangs: stems)
-        side_R: list[np.ndarray] = []
-        side_c: list[np.ndarray] = []
-        if cfg.side_azimuths > 0:
+        # horizontal approaches from several azimuths, closing horizontal (parts under overhangs: stems);
+        # built only when they are tried (few grasps from the sources above)
+        has_side = cfg.side_azimuths > 0 and len(cfg.side_elevations_deg) > 0
+
+        def side_frames() -> tuple[np.ndarray, np.ndarray]:
             ref2 = np.cross(g, ref)
             centre_side = p - cfg.side_depth_m * n_p
+            side_R, side_c = [], []
             for k in range(cfg.side_azimuths):
                 ang = 2 * np.pi * k / cfg.side_azimuths
                 horiz_dir = np.cos(ang) * ref + np.sin(ang) * ref2
@@ -480,10 +479,11 @@ class AntipodalGenerator:
                 for elev in cfg.side_elevations_deg:
                     e = np.deg2rad(elev)
                     zdir = np.cos(e) * horiz_dir + np.sin(e) * g
-                    Rk = _frames(np.tile(zdir, (n_seeds, 1)), np.tile(xdir, (n_seeds, 1)))
-                    side_R.append(Rk)
+                    side_R.append(_frames(np.tile(zdir, (n_seeds, 1)), np.tile(xdir, (n_seeds, 1))))
                     side_c.append(centre_side)
-        if not R_list and not side_R:
+            return np.concatenate(side_R), np.concatenate(side_c)
+
+        if not R_list and not has_side:
             return self._empty("no candidate frames", t0)
         T_wc = None if context.T_world_camera is None else np.asarray(context.T_world_camera, dtype=float)
         use_table = table_z is not None and T_wc is not None
@@ -541,10 +541,10 @@ class AntipodalGenerator:
             if len(R3):
                 parts.append((R3, *evaluate(R3, c3), np.full(len(R3), 3)))
                 out = self._finish(parts, context, cfg, scn, s_tree, obj, g, cos_cone, n_pairs, table_z, t0)
-        if side_R and len(out) < cfg.side_trigger:
+        if has_side and len(out) < cfg.side_trigger:
             # few (reachable) grasps from above: add side approaches and rank everything again
-            R2 = np.concatenate(side_R)
-            parts.append((R2, *evaluate(R2, np.concatenate(side_c)), np.full(len(R2), 2)))
+            R2, c2 = side_frames()
+            parts.append((R2, *evaluate(R2, c2), np.full(len(R2), 2)))
             out = self._finish(parts, context, cfg, scn, s_tree, obj, g, cos_cone, n_pairs, table_z, t0)
         return out
 
