@@ -242,16 +242,17 @@ def make_reachable(scene, T_world_camera: np.ndarray, pregrasp_m: float = 0.10,
 
     hand_links = (robot.hand_link,) + tuple(robot.finger_links)
     hulls: dict[int, np.ndarray | None] = {}  # link -> facet planes, looked up once per callback
+    zero_dq = [[0.0]] * len(arm)
 
     def clear(q: np.ndarray, extra_links: tuple[int, ...] = ()) -> bool:
         """At joint angles ``q``: arm clear of the table, and ``check_links`` + ``extra_links``
         clear of the observed obstacles."""
         if table_id is None and obst is None:
             return True
-        saved = [s[0] for s in p.getJointStates(robot.body_id, arm, physicsClientId=client)]
+        saved = [[s[0]] for s in p.getJointStates(robot.body_id, arm, physicsClientId=client)]
         try:
-            for j, v in zip(arm, q):
-                p.resetJointState(robot.body_id, j, float(v), physicsClientId=client)
+            p.resetJointStatesMultiDof(robot.body_id, arm, targetValues=[[float(v)] for v in q],
+                                       targetVelocities=zero_dq, physicsClientId=client)
             if table_id is not None:
                 pts = p.getClosestPoints(robot.body_id, table_id, table_margin_m, physicsClientId=client)
                 # arm links 2-7 only: links 0-1 stand on the table; the hand and fingers are the
@@ -279,8 +280,8 @@ def make_reachable(scene, T_world_camera: np.ndarray, pregrasp_m: float = 0.10,
                         return False
             return True
         finally:
-            for j, v in zip(arm, saved):
-                p.resetJointState(robot.body_id, j, float(v), physicsClientId=client)
+            p.resetJointStatesMultiDof(robot.body_id, arm, targetValues=saved, targetVelocities=zero_dq,
+                                       physicsClientId=client)
 
     def reachable(T_camera_grasp: np.ndarray) -> bool:
         T_w = T_wc @ np.asarray(T_camera_grasp, dtype=float)

@@ -106,9 +106,11 @@ class PandaRobot:
         """(7,) current arm joint angles (radians)."""
         return np.array([s[0] for s in p.getJointStates(self.body_id, ARM_JOINTS, physicsClientId=self.client)])
 
-    def _set_joints(self, q: np.ndarray) -> None:
-        for j, v in zip(ARM_JOINTS, q):
-            p.resetJointState(self.body_id, j, float(v), 0.0, physicsClientId=self.client)
+    def _set_joints(self, q: np.ndarray, velocities: np.ndarray | None = None) -> None:
+        """Teleport the arm joints to ``q`` (velocities 0 unless given), in one call."""
+        dq = [[0.0]] * len(ARM_JOINTS) if velocities is None else [[float(v)] for v in velocities]
+        p.resetJointStatesMultiDof(self.body_id, ARM_JOINTS, targetValues=[[float(v)] for v in q],
+                                   targetVelocities=dq, physicsClientId=self.client)
 
     def _hold(self) -> None:
         """Send the current arm and finger targets to the motors."""
@@ -189,8 +191,7 @@ class PandaRobot:
                 if err[0] < 1e-3 and err[1] < 0.5:
                     break
         finally:
-            for j, (v, dv) in zip(ARM_JOINTS, saved):
-                p.resetJointState(self.body_id, j, v, dv, physicsClientId=self.client)
+            self._set_joints([v for v, _ in saved], [dv for _, dv in saved])
             self._hold()
         if best is None or best_err[0] > pos_tol_m or best_err[1] > rot_tol_deg:
             return None
