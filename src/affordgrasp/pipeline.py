@@ -222,17 +222,24 @@ def _target_roi(observation: Observation, grounding: Grounding | None,
     return vs.min() - mv, vs.max() + mv + 1, us.min() - mu, us.max() + mu + 1
 
 
-def _xyz_image(depth_m: np.ndarray, K, window: tuple[int, int, int, int] | None = None) -> np.ndarray:
-    """(H, W, 3) float64 camera-frame point of every pixel (the same arithmetic, and so the same
-    values, as :func:`affordgrasp.types.depth_to_points_cam`; only valid pixels mean anything).
-    ``window`` (v0, v1, u0, u1): only those rows and columns, (v1 - v0, u1 - u0, 3)."""
+def _xyz_planes(depth_m: np.ndarray, K, window: tuple[int, int, int, int] | None = None
+                ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """(x, y, z) float64 camera-frame coordinates of every pixel of ``window`` (v0, v1, u0, u1; the
+    whole image when None), each (v1 - v0, u1 - u0): the same arithmetic, and so the same values, as
+    :func:`affordgrasp.types.depth_to_points_cam`; only valid pixels mean anything."""
     v0, v1, u0, u1 = window if window is not None else (0, depth_m.shape[0], 0, depth_m.shape[1])
     z = np.asarray(depth_m[v0:v1, u0:u1], dtype=np.float32).astype(np.float64)
     u = np.arange(u0, u1)
     v = np.arange(v0, v1)
     x = (u[None, :] - K.cx) * z / K.fx
     y = (v[:, None] - K.cy) * z / K.fy
-    return np.stack([x, y, z], axis=-1)
+    return x, y, z
+
+
+def _points(planes: tuple[np.ndarray, np.ndarray, np.ndarray], mask: np.ndarray) -> np.ndarray:
+    """(N, 3) points of the pixels in ``mask`` (same shape as the planes), row-major order."""
+    x, y, z = planes
+    return np.stack([x[mask], y[mask], z[mask]], axis=1) if mask.any() else np.zeros((0, 3))
 
 
 def _grid_points(depth_m: np.ndarray, K, step: int) -> np.ndarray:
@@ -354,20 +361,22 @@ class Pipeline:
             depth, filled = complete_mask_depth(depth, grounding.part_mask, grounding.object_mask)
         return depth, dropped, filled, support
 
-    def _scene_window(self, target_mask: np.ndarray, depth: np.ndarray, K,
-                      T_support: np.ndarray | None) -> tuple[int, int, int, int] | None:
-        """The pixels whose points can matter to the generator: those of the target's box (the
-        object's and the part's points) grown by the generator's ``scene_margin_m`` (its own crop
-        of the scene around the target) plus 2 cm; None (the whole image) for the object-agnostic
+    def _scene_window(self, target_mask: np.ndarray, depth: np.ndarray, K, T_support: np.ndarray | None
+                      ) -> tuple[tuple[int, int, int, int], np.ndarray, np.ndarray] | None:
+        """The points that can matter to the generator: those in the target's box (the object's
+        and the part's points) grown by the generator's ``scene_margin_m`` (its own crop of the
+        scene around the target) plus 2 cm, as (the pixel window the box projects onto, the box's
+        low and high corners, camera frame); None (the whole image) for the object-agnostic
         cloud, for a generator that declares no margin, or without an up direction (a generator may
         then look for the table in the whole scene)."""
         margin = getattr(self.generator, "scene_margin_m", None)
         if self.config.cloud == "scene" or margin is None or T_support is None or not target_mask.any():
             return None
         mw = _mask_window(target_mask)
-        pts = _xyz_image(depth, K, mw)[target_mask[mw[0]:mw[1], mw[2]:mw[3]]]
+        pts = _points(_xyz_planes(depth, K, mw), target_mask[mw[0]:mw[1], mw[2]:mw[3]])
         grow = float(margin) + 0.02
-        return _box_window(pts.min(axis=0) - grow, pts.max(axis=0) + grow, K, depth.shape)
+        lo, hi = pts.min(axis=0) - grow, pts.max(axis=0) + grow
+        return _box_window(lo, hi, K, depth.shape), lo, hi
 
     def plan(self, observation: Observation, instruction: str, candidates: Sequence[str] | None = None,
              grounding_context: dict[str, Any] | None = None, reasoner=None, grounder=None,
@@ -414,13 +423,18 @@ class Pipeline:
             obj_mask = snap_mask(grounding.object_mask, depth, snap) & valid
             part_mask = snap_mask(grounding.part_mask, depth, snap, within=obj_mask | grounding.part_mask) & valid
             window = self._scene_window(obj_mask | part_mask, depth, K, T_support)
-        win = window or (0, depth.shape[0], 0, depth.shape[1])
-        xyz = _xyz_image(depth, K, win)  # back-projected once, indexed by every mask
+        win = window[0] if window is not None else (0, depth.shape[0], 0, depth.shape[1])
+        planes = _xyz_planes(depth, K, win)  # back-projected once, indexed by every mask
         sub = (slice(win[0], win[1]), slice(win[2], win[3]))
-        scene_pts = xyz[valid[sub]]
+        in_scene = valid[sub]
+        if window is not None:  # only the points inside the box the generator crops to
+            lo, hi = window[1], window[2]
+            for c, a in enumerate(planes):
+                in_scene = in_scene & (a >= lo[c]) & (a <= hi[c])
+        scene_pts = _points(planes, in_scene)
         if grounding is not None:
-            object_pts = xyz[obj_mask[sub]] if obj_mask.any() else np.zeros((0, 3))
-            part_pts = xyz[part_mask[sub]] if part_mask.any() else np.zeros((0, 3))
+            object_pts = _points(planes, obj_mask[sub])
+            part_pts = _points(planes, part_mask[sub])
         else:
             object_pts = part_pts = None
         if cfg.cloud == "scene" or grounding is None:
