@@ -457,8 +457,8 @@ class Pipeline:
             return _result(Grasps.empty(), "no_object", "the target cloud is empty (the mask covers no valid depth)")
         context = GraspContext(points_cam=target_pts, scene_points_cam=scene_pts,
                                T_world_camera=T_support, object_points_cam=object_pts,
-                               extra={"part_points_cam": part_pts, "instruction": instruction,
-                                      **(extra or {})})
+                               part_points_cam=part_pts,
+                               extra={"instruction": instruction, **(extra or {})})
         t0 = time.perf_counter()
         grasps = self.generator.propose(context)
         timings["grasp"] = (time.perf_counter() - t0) * 1e3

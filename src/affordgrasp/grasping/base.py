@@ -22,6 +22,8 @@ class GraspContext:
     points_cam: (N, 3) target points (camera frame) on which grasps are wanted
     (the masked cloud). scene_points_cam: (M, 3) the whole scene cloud for
     collision checks. T_world_camera: camera pose, when known (gives gravity).
+    part_points_cam: (P, 3) the points of the grounding's part mask, when the caller has them
+    (the pipeline does): selectors use them instead of back-projecting the mask again.
     reach_memo: the answers of the reachability callback so far (pose bytes -> bool, and the
     callback they came from under "callback"), shared
     by the generator and the selector of one plan so that no pose is checked twice.
@@ -32,6 +34,7 @@ class GraspContext:
     T_world_camera: np.ndarray | None = None
     object_points_cam: np.ndarray | None = None
     extra: dict[str, Any] = field(default_factory=dict)
+    part_points_cam: np.ndarray | None = None
     reach_memo: dict[Any, Any] = field(default_factory=dict, repr=False, compare=False)
 
 

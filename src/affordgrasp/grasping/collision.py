@@ -65,7 +65,7 @@ class GripperModel:
 PANDA_HAND = GripperModel()
 
 
-def _local_pairs(tree: cKDTree, pts: np.ndarray, R: np.ndarray, centres: np.ndarray,
+def local_pairs(tree: cKDTree, pts: np.ndarray, R: np.ndarray, centres: np.ndarray,
                  probe_z_m: float, radius_m: float, y_max: float, z_lo: float, z_hi: float,
                  cell_m: float = 0.02):
     """Scene points near each candidate, in that candidate's fingertip frame.
@@ -176,7 +176,7 @@ def evaluate_candidates(R: np.ndarray, centres: np.ndarray, scene_pts: np.ndarra
     reach_x = hw + model.finger_thickness_m + clr
     radius = float(np.sqrt(reach_x ** 2 + (fy + clr) ** 2 + (0.5 * (fz1 - fz0) + clr) ** 2))
     # every test below needs |y| < fy + clr and fz0 - clr < z < fz1 + clr: only that slab is kept
-    cand, idx, loc = _local_pairs(tree, S, R, np.asarray(centres, float), zc, radius,
+    cand, idx, loc = local_pairs(tree, S, R, np.asarray(centres, float), zc, radius,
                                   fy + clr, fz0 - clr, fz1 + clr)
     if len(cand) == 0:
         return out
@@ -247,7 +247,7 @@ def palm_and_sweep_collision(R: np.ndarray, centres: np.ndarray, open_m: np.ndar
     radius = float(np.sqrt((model.palm_half_x_m + clr) ** 2 + (model.palm_half_y_m + clr) ** 2
                            + (0.5 * (z_hi - z_lo)) ** 2))
     # palm and sweep both lie within |y| < palm_half_y + clr and z_lo < z < z_hi
-    cand, _, loc = _local_pairs(tree, S, R, np.asarray(centres, float), zc, radius,
+    cand, _, loc = local_pairs(tree, S, R, np.asarray(centres, float), zc, radius,
                                 model.palm_half_y_m + clr, z_lo - 1e-9, z_hi + 1e-9)
     if len(cand) == 0:
         return np.zeros(C, bool)

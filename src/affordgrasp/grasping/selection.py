@@ -25,7 +25,7 @@ from scipy.spatial import cKDTree
 from ..errors import InputError
 from ..types import Grasps, Grounding, Observation
 from .base import REACH_DEFERRED, GraspContext, reachability, reachable_first
-from .collision import PANDA_HAND
+from .collision import PANDA_HAND, local_pairs
 
 
 def _finish(grasps: Grasps, order: np.ndarray, name: str, **info) -> Grasps:
@@ -43,7 +43,11 @@ def _empty(grasps: Grasps, name: str, reason: str) -> Grasps:
 
 def part_points(grounding: Grounding | None, observation: Observation | None,
                 context: GraspContext | None) -> np.ndarray:
-    """(N, 3) camera-frame points of the part mask (falls back to the context's target cloud)."""
+    """(N, 3) camera-frame points of the part mask: ``context.part_points_cam`` when the caller
+    gave them, else the mask back-projected (falls back to the context's target cloud)."""
+    given = context.part_points_cam if context is not None else None
+    if given is not None and len(given) and grounding is not None and grounding.part_mask is not None:
+        return np.asarray(given, dtype=float)
     if grounding is not None and observation is not None and grounding.part_mask is not None:
         mask = np.asarray(grounding.part_mask, bool)
         if mask.any():
@@ -235,7 +239,8 @@ class PartContactSelector:
         if object_pts is not None and len(object_pts) > 3:
             # keep the fingers off the object's other parts (a finger there is a wrong-part grasp)
             obj = np.asarray(object_pts, float)
-            d_part, _ = tree.query(obj, k=1)
+            # only "farther than the gap" matters: the search stops at the gap (inf beyond it)
+            d_part, _ = tree.query(obj, k=1, distance_upper_bound=self.other_part_gap_m * (1 + 1e-9))
             other = obj[d_part > self.other_part_gap_m]
             if len(other):
                 other_tree = cKDTree(other)
@@ -258,17 +263,14 @@ class PartContactSelector:
         R = grasps.poses[:, :3, :3]
         half = 0.5 * np.asarray(grasps.width_m, float)
         z0, z1 = hand.finger_z_m
+        # a sphere around the fingertip centre holding both pad volumes (their farthest corner is
+        # nearer than this), the points in the pads' y and z range, in each grasp's frame
         reach = float(np.max(half)) + hand.finger_thickness_m + abs(z0) + hand.finger_width_m
-        near = other_tree.query_ball_point(centres, r=reach)
-        for i, idx in enumerate(near):
-            if not idx:
-                continue
-            loc = (other[idx] - centres[i]) @ R[i]
-            ax = np.abs(loc[:, 0])
-            inside = ((ax > half[i] - self.pad_inset_m) & (ax < half[i] + hand.finger_thickness_m)
-                      & (np.abs(loc[:, 1]) < 0.5 * hand.finger_width_m + self.pad_margin_m)
-                      & (loc[:, 2] > z0) & (loc[:, 2] < z1))
-            touch[i] = bool(inside.any())
+        cand, _, loc = local_pairs(other_tree, other, R, np.asarray(centres, float), 0.0, reach,
+                                    0.5 * hand.finger_width_m + self.pad_margin_m, z0, z1)
+        ax = np.abs(loc[:, 0])
+        inside = (ax > half[cand] - self.pad_inset_m) & (ax < half[cand] + hand.finger_thickness_m)
+        touch[cand[inside]] = True
         return touch
 
     def select(self, grasps: Grasps, grounding: Grounding | None, observation: Observation,
