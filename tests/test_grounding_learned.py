@@ -183,3 +183,30 @@ def test_shipped_weights_find_the_cup_handle_in_a_benchmark_scene():
     gt = r.part_masks[(scene.target.instance_id, "handle")]
     assert res.part_mask.shape == gt.shape
     assert (res.part_mask & gt).sum() / (res.part_mask | gt).sum() >= 0.5
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("grounder,source", [("learned", "perceived"), ("oracle", "simulator")])
+def test_episode_records_where_its_candidate_labels_came_from(grounder, source):
+    if grounder == "learned" and not L.DEFAULT_WEIGHTS.is_file():
+        pytest.skip("no shipped weights in this checkout")
+    from affordgrasp.bench.episode import run_episode
+    from affordgrasp.bench.spec import EpisodeSpec
+
+    spec = EpisodeSpec("ours", "clutter", "hammer", 1,
+                       {"reasoner": "knowledge", "grounder": grounder, "grasp": "antipodal"})
+    rec = run_episode(spec)
+    assert rec["candidates_source"] == source
+    assert rec["backends"]["grounder"] == grounder
+    if grounder == "learned":
+        assert "hammer" in rec["candidates_simulator"]
+        assert rec["candidates"] == L.LearnedGrounder().labels(_render_obs("clutter", "hammer", 1))
+    else:
+        assert "candidates_simulator" not in rec
+
+
+def _render_obs(setting, category, seed):
+    from affordgrasp.sim.scenes import make_scene
+
+    with make_scene(setting, category, seed) as scene:
+        return scene.render().observation

@@ -3,6 +3,9 @@
 The method sees only the instruction, the camera observation and the labels
 of the objects in view (what a detector would supply); the target's identity
 reaches only the ``oracle`` backends, which are named as such in the record.
+With the ``learned`` grounder those labels are the categories its segmenter
+found in the frame (``candidates_source`` "perceived"; the simulator's list is
+kept as ``candidates_simulator``), otherwise the simulator's ("simulator").
 """
 
 from __future__ import annotations
@@ -90,6 +93,13 @@ def run_episode(spec) -> dict[str, Any]:
         obs = render.observation
         target = scene.target
         visible = sorted({render.labels[i] for i in np.unique(render.instance_mask) if i in render.labels})
+        if cfg.use_reasoner and cfg.grounder == "learned":
+            # labels from the image: what the segmenter found, not what the simulator knows
+            record["candidates_simulator"] = visible
+            visible = pipe.grounder.labels(obs)
+            record["candidates_source"] = "perceived"
+        else:
+            record["candidates_source"] = "simulator"
         record["candidates"] = visible
         reasoner = None
         if cfg.use_reasoner and cfg.reasoner == "oracle":

@@ -170,7 +170,22 @@ def load_network(path=None):
         raise InputError(f"grounder checkpoint {path or DEFAULT_WEIGHTS}: weights do not fit the network "
                          f"({str(e).splitlines()[0][:160]})") from None
     net.eval()
+    _fold_batch_norm(net)
     return net, doc
+
+
+def _fold_batch_norm(net) -> None:
+    """Fold every eval-mode BatchNorm into the convolution before it (same outputs, fewer passes)."""
+    from torch import nn
+    from torch.nn.utils.fusion import fuse_conv_bn_eval
+
+    for module in net.modules():
+        if isinstance(module, nn.Sequential):
+            kids = list(module)
+            for i in range(len(kids) - 1):
+                if isinstance(kids[i], nn.Conv2d) and isinstance(kids[i + 1], nn.BatchNorm2d):
+                    module[i] = fuse_conv_bn_eval(kids[i], kids[i + 1])
+                    module[i + 1] = nn.Identity()
 
 
 @dataclass
