@@ -152,3 +152,28 @@ def test_cli_options(capsys, tmp_path, monkeypatch):
     assert main(base + ["--vlm-examples", str(bad)]) == 2
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and "cannot read VLM examples" in err[0]
+
+
+def test_plan_options_reach_the_openai_reasoner(tmp_path):
+    """`plan` (and every command built on the shared backend arguments) passes --vlm-examples /
+    --zero-shot to the openai reasoner, and refuses both at once."""
+    import argparse
+
+    from affordgrasp.commands._common import add_backend_arguments, reasoner_options
+
+    p = argparse.ArgumentParser()
+    add_backend_arguments(p)
+    f = tmp_path / "ex.json"
+    assert reasoner_options(p.parse_args(["--reasoner", "openai", "--zero-shot"])) == {"few_shot": False}
+    assert reasoner_options(p.parse_args(["--reasoner", "openai", "--vlm-examples", str(f)])) == {
+        "examples_path": str(f)}
+    assert reasoner_options(p.parse_args(["--reasoner", "knowledge", "--zero-shot"])) == {}
+    with pytest.raises(SystemExit):
+        p.parse_args(["--reasoner", "openai", "--zero-shot", "--vlm-examples", str(f)])
+    # the options are valid constructor arguments of the reasoner
+    make_opts = reasoner_options(p.parse_args(["--reasoner", "openai", "--zero-shot", "--model", "m",
+                                               "--base-url", "http://127.0.0.1:9/v1"]))
+    from affordgrasp import registry
+
+    r = registry.create("reasoner", "openai", api_key="k", **make_opts)
+    assert r.examples == []

@@ -21,6 +21,11 @@ def add_backend_arguments(p: argparse.ArgumentParser, reasoner: str | None = "kn
     g.add_argument("--base-url", default=None, help="openai reasoner: OpenAI-compatible endpoint (e.g. a local vLLM)")
     g.add_argument("--model", default=None, help="openai reasoner: model name (default gpt-4o)")
     g.add_argument("--timeout-s", type=float, default=None, help="openai reasoner: request timeout (seconds)")
+    ex = g.add_mutually_exclusive_group()
+    ex.add_argument("--vlm-examples", metavar="FILE.json", default=None,
+                    help="openai reasoner: in-context examples sent before the question (default: the shipped "
+                         "worked examples)")
+    ex.add_argument("--zero-shot", action="store_true", help="openai reasoner: send no in-context examples")
     g.add_argument("--detector-model", default=None,
                    help="transformers grounder: local directory (or hub id) of Grounding DINO / OWLv2")
     g.add_argument("--sam-model", default=None, help="transformers grounder: local directory (or hub id) of SAM")
@@ -33,6 +38,10 @@ def reasoner_options(args) -> dict:
             v = getattr(args, k, None)
             if v is not None:
                 opts[k] = v
+        if getattr(args, "vlm_examples", None):
+            opts["examples_path"] = args.vlm_examples
+        if getattr(args, "zero_shot", False):
+            opts["few_shot"] = False
     return opts
 
 
