@@ -5,6 +5,16 @@
 Prints the GSR of each method x setting in both runs, and the episodes whose outcome changed, split
 by whether the same grasp was executed (T_world_grasp equal within 0.1 mm: the execution changed
 the outcome) or another grasp was planned (the planning changed it).
+
+The no-behaviour-change check of a refactoring: run the fixed 56-episode subset (4 methods x 2
+settings x 7 objects, seed 0) on the commit before and the commit after, then compare strictly:
+
+    affordgrasp bench --runs 1 --workers 2 --out runs/before     # on the earlier commit
+    affordgrasp bench --runs 1 --workers 2 --out runs/after      # on the later commit
+    python scripts/compare_runs.py --strict runs/before/episodes.jsonl runs/after/episodes.jsonl
+
+``--strict`` lists every episode whose outcome, failure or executed grasp differs and exits 1 if
+there is one (or if the runs do not hold the same episodes).
 """
 
 from __future__ import annotations
@@ -35,9 +45,12 @@ def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("before", help="episodes.jsonl of the earlier run")
     ap.add_argument("after", help="episodes.jsonl of the later run")
+    ap.add_argument("--strict", action="store_true",
+                    help="exit 1 unless both runs hold the same episodes with the same outcome, failure and grasp")
     args = ap.parse_args()
     before, after = load(args.before), load(args.after)
     keys = sorted(set(before) & set(after))
+    differ = []
     gsr = collections.defaultdict(lambda: [0, 0, 0])
     changed = collections.Counter()
     n_same = 0
@@ -49,6 +62,9 @@ def main() -> int:
         cell[2] += 1
         same = same_grasp(a, b)
         n_same += same
+        if (bool(a["success"]) != bool(b["success"]) or a.get("failure") != b.get("failure")
+                or (a.get("grasp") is None) != (b.get("grasp") is None) or (a.get("grasp") and not same)):
+            differ.append(k)
         if bool(a["success"]) != bool(b["success"]):
             changed[(k[0], "same grasp" if same else "other grasp",
                      "gained" if b["success"] else "lost")] += 1
@@ -60,6 +76,16 @@ def main() -> int:
     print("\nchanged outcomes:")
     for (m, how, what), n in sorted(changed.items()):
         print(f"  {m:12s} {how:12s} {what:7s} {n}")
+    if args.strict:
+        only = sorted(set(before) ^ set(after))
+        for k in differ:
+            a, b = before[k], after[k]
+            print(f"DIFFERS {'|'.join(map(str, k))}: {a.get('failure') or 'success'} -> "
+                  f"{b.get('failure') or 'success'}, {'same' if same_grasp(a, b) else 'other'} grasp")
+        if only:
+            print(f"{len(only)} episodes are in one run only, e.g. {'|'.join(map(str, only[0]))}")
+        print(f"strict: {len(differ)} of {len(keys)} episodes differ")
+        return 1 if differ or only else 0
     return 0
 
 

@@ -80,7 +80,7 @@ def local_pairs(tree: cKDTree, pts: np.ndarray, R: np.ndarray, centres: np.ndarr
     ``cell_m`` cube their centre falls in, the scene is queried and gathered once per group (the
     points within ``radius_m + |probe_z_m|`` + the group's spread of its mean centre hold every
     point within ``radius_m`` of each member's probe) and a group is brought into its members'
-    frames with one matrix product.
+    frames at once.
     """
     C = len(centres)
     empty = (np.zeros(0, np.int64), np.zeros(0, np.int64), np.zeros((0, 3)))
@@ -104,7 +104,6 @@ def local_pairs(tree: cKDTree, pts: np.ndarray, R: np.ndarray, centres: np.ndarr
     order = np.argsort(pairs["i"], kind="stable")
     idx_all = pairs["j"][order].astype(np.int64)
     g_starts = np.r_[0, np.cumsum(np.bincount(pairs["i"][order], minlength=n_groups))]
-    offsets = np.einsum("ci,cij->cj", centres, R)          # each candidate's centre in its own frame
     r2 = radius_m * radius_m
     out_c, out_i, out_l = [], [], []
     for g in range(n_groups):
@@ -113,16 +112,19 @@ def local_pairs(tree: cKDTree, pts: np.ndarray, R: np.ndarray, centres: np.ndarr
             continue
         sel = idx_all[a:b]
         ks = members[starts[g]:starts[g + 1]]
-        M = R[ks].transpose(1, 0, 2).reshape(3, 3 * len(ks))   # [R_k0 | R_k1 | ...] side by side
-        L = (pts[sel] @ M).reshape(len(sel), len(ks), 3) - offsets[ks][None, :, :]
-        zz = L[:, :, 2]
-        keep = ((np.abs(L[:, :, 1]) < y_max) & (zz > z_lo) & (zz < z_hi)
-                & (L[:, :, 0] ** 2 + L[:, :, 1] ** 2 + (zz - probe_z_m) ** 2 <= r2))
-        n_i, k_i = np.nonzero(keep)
+        P, c, Rk = pts[sel], centres[ks], R[ks]
+        # (member, point) arrays; (p - c) . R[:, j] summed in the order x, y, z, as a per-pair
+        # product would: the same values to the last bit
+        d = [P[None, :, i] - c[:, None, i] for i in range(3)]
+        lx, ly, lz = (d[0] * Rk[:, None, 0, j] + d[1] * Rk[:, None, 1, j] + d[2] * Rk[:, None, 2, j]
+                      for j in range(3))
+        keep = ((np.abs(ly) < y_max) & (lz > z_lo) & (lz < z_hi)
+                & (lx ** 2 + ly ** 2 + (lz - probe_z_m) ** 2 <= r2))
+        k_i, n_i = np.nonzero(keep)
         if len(n_i):
             out_c.append(ks[k_i])
             out_i.append(sel[n_i])
-            out_l.append(L[n_i, k_i])
+            out_l.append(np.stack([lx[k_i, n_i], ly[k_i, n_i], lz[k_i, n_i]], axis=1))
     if not out_c:
         return empty
     return np.concatenate(out_c), np.concatenate(out_i), np.concatenate(out_l)

@@ -25,7 +25,7 @@ from scipy.spatial import cKDTree
 from ..errors import InputError
 from ..types import Grasps, Grounding, Observation
 from .base import REACH_DEFERRED, GraspContext, reachability, reachable_first
-from .collision import PANDA_HAND, local_pairs
+from .collision import PANDA_HAND
 
 
 def _finish(grasps: Grasps, order: np.ndarray, name: str, **info) -> Grasps:
@@ -263,14 +263,17 @@ class PartContactSelector:
         R = grasps.poses[:, :3, :3]
         half = 0.5 * np.asarray(grasps.width_m, float)
         z0, z1 = hand.finger_z_m
-        # a sphere around the fingertip centre holding both pad volumes (their farthest corner is
-        # nearer than this), the points in the pads' y and z range, in each grasp's frame
         reach = float(np.max(half)) + hand.finger_thickness_m + abs(z0) + hand.finger_width_m
-        cand, _, loc = local_pairs(other_tree, other, R, np.asarray(centres, float), 0.0, reach,
-                                    0.5 * hand.finger_width_m + self.pad_margin_m, z0, z1)
-        ax = np.abs(loc[:, 0])
-        inside = (ax > half[cand] - self.pad_inset_m) & (ax < half[cand] + hand.finger_thickness_m)
-        touch[cand[inside]] = True
+        near = other_tree.query_ball_point(centres, r=reach)
+        for i, idx in enumerate(near):
+            if not idx:
+                continue
+            loc = (other[idx] - centres[i]) @ R[i]
+            ax = np.abs(loc[:, 0])
+            inside = ((ax > half[i] - self.pad_inset_m) & (ax < half[i] + hand.finger_thickness_m)
+                      & (np.abs(loc[:, 1]) < 0.5 * hand.finger_width_m + self.pad_margin_m)
+                      & (loc[:, 2] > z0) & (loc[:, 2] < z1))
+            touch[i] = bool(inside.any())
         return touch
 
     def select(self, grasps: Grasps, grounding: Grounding | None, observation: Observation,
