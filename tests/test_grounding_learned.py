@@ -78,17 +78,23 @@ def test_grounder_raises_when_the_category_is_absent_or_unknown():
         g.ground(_obs(depth=depth), Affordance("", "cup", "lid", ""))
 
 
-def test_depth_step_splits_two_touching_objects_of_one_category():
+def test_depth_step_separates_a_small_object_and_pieces_of_one_category_join():
     lab = np.zeros((24, 32), dtype=np.int64)
     lab[4:20, 4:28] = CLASS_INDEX[("bowl", "body")]
+    lab[4:20, 24:28] = CLASS_INDEX[("box", "body")]  # a box touching the bowl: under the split share
     depth = np.full((24, 32), 0.9, dtype=np.float32)
-    depth[4:20, 4:16] = 0.80
-    depth[4:20, 16:28] = 0.85  # 5 cm step between the two halves
+    depth[4:20, 4:24] = 0.80
+    depth[4:20, 24:28] = 0.70  # 10 cm nearer
     probs = np.eye(len(CLASSES), dtype=np.float32)[lab]
     found = L.find_objects(probs, depth)
-    assert [o.category for o in found] == ["bowl", "bowl"]
-    depth[4:20, 16:28] = 0.81  # 1 cm: one surface
-    assert len(L.find_objects(probs, depth)) == 1
+    # the far side of the step (the bowl's last column) is cut
+    assert sorted((o.category, o.pixels) for o in found) == [("bowl", 16 * 19), ("box", 16 * 4)]
+    depth[4:20, 24:28] = 0.80  # no step: one component, the box under the split share joins the bowl
+    assert [o.category for o in L.find_objects(probs, depth)] == ["bowl"]
+    lab[4:20, 24:28] = CLASS_INDEX[("bowl", "body")]
+    depth[4:20, 16:28] = 0.85  # one category across a step (a glass's bowl over its stem): one object
+    probs = np.eye(len(CLASSES), dtype=np.float32)[lab]
+    assert [(o.category, o.pixels) for o in L.find_objects(probs, depth)] == [("bowl", 16 * 23)]
 
 
 def test_training_seeds_never_reach_the_benchmark_range():

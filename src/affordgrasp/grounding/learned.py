@@ -8,9 +8,12 @@ three colour channels, the depth relative to the frame's median depth (in units 
 
 Grounding follows the paper's two steps. **Objects**: pixels whose background probability is
 under one half, cut at depth discontinuities (neighbours more than :data:`DEPTH_EDGE_M` apart),
-form connected components; each component takes the category with the largest summed
-probability, and a second category holding at least :data:`SPLIT_SHARE` of the component's
-pixels splits it (two touching objects). **Part**: inside the chosen object's region every pixel
+form connected components; each component takes the category with most pixels (with
+:data:`SPLIT_SHARE` set, a second category holding that share splits it; off by default), and
+pieces of one category that touch are joined again (a wine glass's bowl overhangs its stem by
+more than the depth step). Asked for a category that no object is mostly taken for, the
+grounder takes the object where that category holds at least :data:`SECONDARY_SHARE` of the
+pixels (its label says so). **Part**: inside the chosen object's region every pixel
 takes the most probable part of that object's category (the category's part probabilities,
 renormalised), and the asked part is kept. Masks are upsampled to the frame's resolution
 (bilinear on the working-grid masks, threshold one half). Scores: ``object`` is the mean category
@@ -26,7 +29,7 @@ network once.
 from __future__ import annotations
 
 import zlib
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
@@ -43,8 +46,12 @@ DEPTH_SCALE_M = 0.1
 DEPTH_CLIP = 4.0
 #: Neighbouring working-grid pixels further apart than this in depth belong to different objects.
 DEPTH_EDGE_M = 0.02
-#: A second category with at least this share of a component's pixels splits it.
-SPLIT_SHARE = 0.3
+#: A second category with at least this share of a component's pixels splits it (None: never; on held-out
+#: seeds splitting cost more, by cutting objects whose parts the network takes for another category, than it
+#: gained on touching objects, which the scene generator keeps 12 mm apart).
+SPLIT_SHARE: float | None = None
+#: Asked for a category no object is mostly taken for, ground the object with at least this share of it.
+SECONDARY_SHARE = 0.3
 #: Objects smaller than this on the working grid (pixels) are ignored.
 MIN_OBJECT_PX = 20
 CHECKPOINT_FORMAT = "affordgrasp-part-segmenter"
@@ -195,6 +202,8 @@ class PerceivedObject:
     category: str
     mask: np.ndarray
     confidence: float
+    #: share of the object's pixels whose most probable category is each category (the object's own included)
+    shares: dict[str, float] = field(default_factory=dict)
 
     @property
     def pixels(self) -> int:
@@ -231,8 +240,11 @@ def _depth_cuts(depth: np.ndarray, edge_m: float = DEPTH_EDGE_M) -> np.ndarray:
     return cut
 
 
-def find_objects(probs: np.ndarray, depth: np.ndarray) -> list[PerceivedObject]:
-    """Object instances from class probabilities (h, w, n_classes) and working-grid depth (h, w)."""
+def find_objects(probs: np.ndarray, depth: np.ndarray, split_share: float | None = SPLIT_SHARE
+                 ) -> list[PerceivedObject]:
+    """Object instances from class probabilities (h, w, n_classes) and working-grid depth (h, w).
+
+    ``split_share``: a second category with this share of a component splits it (None: never)."""
     from scipy import ndimage
 
     catp = probs @ _CAT_MATRIX  # (h, w, 1 + n_cat): background, then each category
@@ -251,7 +263,8 @@ def find_objects(probs: np.ndarray, depth: np.ndarray) -> list[PerceivedObject]:
         region[sl] = comp[sl] == k
         counts = np.bincount(best[region], minlength=len(OBJECT_CATEGORIES))
         share = counts / counts.sum()
-        keep = [int(c) for c in np.argsort(-share) if share[c] >= SPLIT_SHARE and counts[c] >= MIN_OBJECT_PX]
+        keep = [] if split_share is None else [
+            int(c) for c in np.argsort(-share) if share[c] >= split_share and counts[c] >= MIN_OBJECT_PX]
         if not keep:
             keep = [int(np.argmax(counts))]
         if len(keep) == 1:
@@ -262,9 +275,52 @@ def find_objects(probs: np.ndarray, depth: np.ndarray) -> list[PerceivedObject]:
         for c, m in parts.items():
             if m.sum() < MIN_OBJECT_PX:
                 continue
-            found.append(PerceivedObject(OBJECT_CATEGORIES[c], m, float(catp[..., 1 + c][m].mean())))
+            sh = np.bincount(best[m], minlength=len(OBJECT_CATEGORIES)) / m.sum()
+            found.append(PerceivedObject(OBJECT_CATEGORIES[c], m, float(catp[..., 1 + c][m].mean()),
+                                         {OBJECT_CATEGORIES[i]: float(sh[i]) for i in np.nonzero(sh)[0]}))
+    found = _merge_touching(found)
     found.sort(key=lambda o: -o.pixels)
     return found
+
+
+def _merge_touching(found: list[PerceivedObject]) -> list[PerceivedObject]:
+    """Join pieces of one category that touch across a cut (within 2 pixels): a wine glass's bowl
+    overhangs its stem by more than the depth step; two touching objects of one category become one."""
+    from scipy import ndimage
+
+    out: list[PerceivedObject] = []
+    for cat in dict.fromkeys(o.category for o in found):
+        pieces = [o for o in found if o.category == cat]
+        while pieces:
+            cur = pieces.pop(0)
+            merged = True
+            while merged:
+                merged = False
+                grown = ndimage.binary_dilation(cur.mask, structure=np.ones((5, 5), dtype=bool))
+                for k, other in enumerate(pieces):
+                    if (grown & other.mask).any():
+                        n1, n2 = cur.pixels, other.pixels
+                        conf = (cur.confidence * n1 + other.confidence * n2) / (n1 + n2)
+                        shares = {c: (cur.shares.get(c, 0.0) * n1 + other.shares.get(c, 0.0) * n2) / (n1 + n2)
+                                  for c in {*cur.shares, *other.shares}}
+                        cur = PerceivedObject(cat, cur.mask | other.mask, float(conf), shares)
+                        pieces.pop(k)
+                        merged = True
+                        break
+            out.append(cur)
+    return out
+
+
+def _upsample(values: np.ndarray, shape: tuple[int, int], downsample: int) -> np.ndarray:
+    """Bilinear upsampling of working-grid (h, w, C) values to the frame ``shape`` (H, W, C)."""
+    import torch
+
+    t = torch.from_numpy(np.ascontiguousarray(np.moveaxis(values.astype(np.float32), -1, 0)))[None]
+    up = torch.nn.functional.interpolate(t, scale_factor=downsample, mode="bilinear", align_corners=False)[0]
+    out = np.zeros(tuple(shape) + (values.shape[-1],), dtype=np.float32)
+    h, w = min(shape[0], up.shape[1]), min(shape[1], up.shape[2])
+    out[:h, :w] = np.moveaxis(up[:, :h, :w].numpy(), 0, -1)
+    return out
 
 
 def _upsample_mask(mask: np.ndarray, shape: tuple[int, int], downsample: int) -> np.ndarray:
@@ -328,7 +384,7 @@ class LearnedGrounder:
         finally:
             if self.threads:
                 torch.set_num_threads(old)
-        objects = find_objects(probs, depth_w)
+        objects = find_objects(probs, depth_w, SPLIT_SHARE)
         self._cache = (key, probs, depth_w, objects)
         return probs, depth_w, objects
 
@@ -352,11 +408,15 @@ class LearnedGrounder:
                                  f"{', '.join(OBJECT_CATEGORIES)}")
         probs, _depth, objects = self.probabilities(observation)
         matches = [o for o in objects if o.category == want]
+        secondary = False
+        if not matches:  # an object mostly taken for another category but with a large share of this one
+            matches = [o for o in objects if o.shares.get(want, 0.0) >= SECONDARY_SHARE]
+            secondary = bool(matches)
         if not matches:
             seen = sorted({o.category for o in objects})
             raise GroundingError(f"object {affordance.object!r} is not in view; visible: "
                                  f"{', '.join(seen) if seen else '(nothing)'} (learned grounder)")
-        obj = max(matches, key=lambda o: o.pixels * o.confidence)
+        obj = max(matches, key=lambda o: o.pixels * (o.shares.get(want, 0.0) if secondary else o.confidence))
         parts = list(spec_of(want).parts)
         want_part = normalise_label(affordance.part)
         by_norm = {normalise_label(p): p for p in parts}
@@ -369,15 +429,18 @@ class LearnedGrounder:
         part_w = obj.mask & (np.argmax(pp, axis=-1) == j)
         shape = observation.depth_m.shape
         object_mask = _upsample_mask(obj.mask, shape, self.downsample)
-        part_mask = _upsample_mask(part_w, shape, self.downsample) & object_mask
+        # the part decided at full resolution from the upsampled part probabilities (thin parts keep their width)
+        part_mask = object_mask & (np.argmax(_upsample(pp, shape, self.downsample), axis=-1) == j)
         part_score = float(pp[..., j][part_w].mean()) if part_w.any() else 0.0
+        confidence = float(probs[obj.mask][:, idx].sum(-1).mean())  # the asked category's probability
         return Grounding(
             object_box_xyxy=Grounding.box_from_mask(object_mask),
             object_mask=object_mask,
             part_mask=part_mask,
-            scores={"object": obj.confidence, "part": part_score, "object_pixels": float(object_mask.sum()),
+            scores={"object": confidence, "part": part_score, "object_pixels": float(object_mask.sum()),
                     "part_pixels": float(part_mask.sum())},
-            object_label=f"{want} (learned, confidence {obj.confidence:.2f})",
+            object_label=f"{want} (learned{', seen mostly as ' + obj.category if secondary else ''}, "
+                         f"confidence {confidence:.2f})",
             part_label=f"{by_norm[want_part]} (learned{'' if part_mask.any() else ': not seen'})",
         )
 
