@@ -11,6 +11,7 @@ per-stage wall times are recorded in ``result.timings_ms``.
 
 from __future__ import annotations
 
+import copy
 import time
 from collections.abc import Sequence
 from dataclasses import asdict, dataclass, field, replace
@@ -212,10 +213,16 @@ def _target_roi(observation: Observation, grounding: Grounding | None,
     depth; wider than any generator's collision crop), where the depth is worth cleaning."""
     if grounding is None or grounding.object_mask is None:
         return None
-    m = np.asarray(grounding.object_mask, bool) & observation.valid_depth
+    m = np.asarray(grounding.object_mask, bool)
+    if not m.any():
+        return None
+    w0, _, u0, _ = w = _mask_window(m)
+    depth = observation.depth_m[w[0]:w[1], w[2]:w[3]]
+    m = m[w[0]:w[1], w[2]:w[3]] & np.isfinite(depth) & (depth > 0)
     if not m.any():
         return None
     vs, us = np.nonzero(m)
+    vs, us = vs + w0, us + u0
     z = float(np.median(observation.depth_m[vs, us]))
     K = observation.intrinsics
     mu, mv = int(np.ceil(margin_m * K.fx / z)), int(np.ceil(margin_m * K.fy / z))
@@ -407,7 +414,8 @@ class Pipeline:
             timings["ground"] = (time.perf_counter() - t0) * 1e3
         t0 = time.perf_counter()
         depth, dropped, filled, support = self._sensor_depth(observation, grounding)
-        cloud_obs = Observation(observation.rgb, depth, observation.intrinsics, observation.T_world_camera)
+        cloud_obs = copy.copy(observation)  # validated above; only the (float32) depth differs
+        cloud_obs.depth_m = depth
         valid = cloud_obs.valid_depth
         K = observation.intrinsics
         T_support = observation.T_world_camera
