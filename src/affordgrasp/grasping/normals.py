@@ -50,8 +50,8 @@ def voxel_downsample(points: np.ndarray, voxel_m: float, max_points: int | None 
         flat = (keys[:, 0] * span[1] + keys[:, 1]) * span[2] + keys[:, 2]
         _, inv, counts = np.unique(flat, return_inverse=True, return_counts=True)
         inv = inv.reshape(-1)
-        sums = np.zeros((len(counts), 3))
-        np.add.at(sums, inv, pts)
+        # per-voxel sums (bincount adds in point order, as np.add.at does: the same values)
+        sums = np.stack([np.bincount(inv, weights=pts[:, i], minlength=len(counts)) for i in range(3)], axis=1)
         out = sums / counts[:, None]
     if max_points is not None and len(out) > max_points:
         rng = np.random.default_rng(seed)
