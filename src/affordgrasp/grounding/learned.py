@@ -178,6 +178,10 @@ def load_network(path=None):
                          f"({str(e).splitlines()[0][:160]})") from None
     net.eval()
     _fold_batch_norm(net)
+    import torch
+
+    # channels-last: faster small convolutions on CPU, and the logits come out (h, w, classes)-contiguous
+    net = net.to(memory_format=torch.channels_last)
     return net, doc
 
 
@@ -291,23 +295,25 @@ def _merge_touching(found: list[PerceivedObject]) -> list[PerceivedObject]:
     out: list[PerceivedObject] = []
     for cat in dict.fromkeys(o.category for o in found):
         pieces = [o for o in found if o.category == cat]
-        while pieces:
-            cur = pieces.pop(0)
-            merged = True
-            while merged:
-                merged = False
-                grown = ndimage.binary_dilation(cur.mask, structure=np.ones((5, 5), dtype=bool))
-                for k, other in enumerate(pieces):
-                    if (grown & other.mask).any():
-                        n1, n2 = cur.pixels, other.pixels
-                        conf = (cur.confidence * n1 + other.confidence * n2) / (n1 + n2)
-                        shares = {c: (cur.shares.get(c, 0.0) * n1 + other.shares.get(c, 0.0) * n2) / (n1 + n2)
-                                  for c in {*cur.shares, *other.shares}}
-                        cur = PerceivedObject(cat, cur.mask | other.mask, float(conf), shares)
-                        pieces.pop(k)
-                        merged = True
-                        break
-            out.append(cur)
+        if len(pieces) == 1:
+            out.append(pieces[0])
+            continue
+        union = np.zeros(pieces[0].mask.shape, dtype=bool)
+        for o in pieces:
+            union |= o.mask
+        # dilating the union by one pixel joins pieces at most 2 pixels apart
+        groups, _ = ndimage.label(ndimage.binary_dilation(union, structure=np.ones((3, 3), dtype=bool)),
+                                  structure=np.ones((3, 3), dtype=bool))
+        by_group: dict[int, list[PerceivedObject]] = {}
+        for o in pieces:
+            by_group.setdefault(int(groups[o.mask][0]), []).append(o)
+        for members in by_group.values():
+            n = np.array([o.pixels for o in members], dtype=float)
+            mask = np.logical_or.reduce([o.mask for o in members])
+            conf = float(np.dot(n, [o.confidence for o in members]) / n.sum())
+            shares = {c: float(sum(o.shares.get(c, 0.0) * k for o, k in zip(members, n)) / n.sum())
+                      for c in {c for o in members for c in o.shares}}
+            out.append(PerceivedObject(cat, mask, conf, shares))
     return out
 
 
@@ -373,7 +379,7 @@ class LearnedGrounder:
             raise InputError(f"learned grounder needs an (H, W, 3) RGB image, got shape {rgb.shape}")
         rgb_w = to_working(rgb, self.downsample)
         depth_w = to_working(np.asarray(observation.depth_m, dtype=np.float32), self.downsample)
-        x = torch.from_numpy(network_input(rgb_w, depth_w))[None]
+        x = torch.from_numpy(network_input(rgb_w, depth_w))[None].contiguous(memory_format=torch.channels_last)
         old = torch.get_num_threads()
         if self.threads:
             torch.set_num_threads(int(self.threads))
