@@ -273,9 +273,15 @@ def train(data: dict[str, np.ndarray], out_dir, cfg: TrainConfig, val: dict[str,
     history: list[dict[str, Any]] = []
     start = 0
     state_path = out / "last.pt"
-    if resume:  # the same --epochs continues the schedule exactly; more epochs stretch its remainder
-        start, history = _resume(state_path, net, opt, sched, cfg)
-        sched.total_steps = max(sched.total_steps, cfg.epochs * steps)
+    if resume:  # the same --epochs continues the schedule exactly; more epochs get a new one-cycle (warm restart)
+        start, history, same = _resume(state_path, net, opt, sched, cfg)
+        if not same and cfg.epochs > start:
+            for group in opt.param_groups:
+                group.pop("initial_lr", None)
+                group.pop("max_lr", None)
+                group.pop("min_lr", None)
+            sched = torch.optim.lr_scheduler.OneCycleLR(opt, max_lr=cfg.lr, total_steps=(cfg.epochs - start) * steps,
+                                                        pct_start=0.15)
     weights = torch.from_numpy(class_weights(data["label"]))
     loss_fn = torch.nn.CrossEntropyLoss(weight=weights)
     t_start = time.perf_counter() - sum(h.get("seconds", 0.0) for h in history)
@@ -310,7 +316,8 @@ def train(data: dict[str, np.ndarray], out_dir, cfg: TrainConfig, val: dict[str,
             "wall_seconds": time.perf_counter() - t_start, **(meta or {})}
 
 
-def _resume(state_path: Path, net, opt, sched, cfg: TrainConfig) -> tuple[int, list[dict[str, Any]]]:
+def _resume(state_path: Path, net, opt, sched, cfg: TrainConfig) -> tuple[int, list[dict[str, Any]], bool]:
+    """Load the training state; returns (epochs done, history, whether --epochs is the state's own)."""
     import torch
 
     if not state_path.is_file():
@@ -322,9 +329,11 @@ def _resume(state_path: Path, net, opt, sched, cfg: TrainConfig) -> tuple[int, l
                              f"not {list(cfg.widths)}")
         net.load_state_dict(st["model"])
         opt.load_state_dict(st["optimizer"])
-        sched.load_state_dict(st["scheduler"])
+        same = int(st["config"]["epochs"]) == int(cfg.epochs)
+        if same:
+            sched.load_state_dict(st["scheduler"])
     except InputError:
         raise
     except Exception as e:  # noqa: BLE001 - a corrupt state file is a user-facing problem
         raise InputError(f"--resume: {state_path} is not a readable training state ({type(e).__name__})") from None
-    return int(st["epoch"]), list(st.get("history") or [])
+    return int(st["epoch"]), list(st.get("history") or []), same
