@@ -87,7 +87,10 @@ def local_pairs(tree: cKDTree, pts: np.ndarray, R: np.ndarray, centres: np.ndarr
     if C == 0:
         return empty
     key = np.floor(centres / cell_m).astype(np.int64)
-    _, inverse = np.unique(key, axis=0, return_inverse=True)
+    key -= key.min(axis=0)
+    span = key.max(axis=0) + 1
+    # one integer per cell, ordered as the (x, y, z) cell rows are
+    _, inverse = np.unique((key[:, 0] * span[1] + key[:, 1]) * span[2] + key[:, 2], return_inverse=True)
     inverse = np.asarray(inverse).reshape(-1)
     n_groups = int(inverse.max()) + 1
     count = np.bincount(inverse, minlength=n_groups)
