@@ -117,17 +117,22 @@ def local_pairs(tree: cKDTree, pts: np.ndarray, R: np.ndarray, centres: np.ndarr
         ks = members[starts[g]:starts[g + 1]]
         P, c, Rk = pts[sel], centres[ks], R[ks]
         # (member, point) arrays; (p - c) . R[:, j] summed in the order x, y, z, as a per-pair
-        # product would: the same values to the last bit
+        # product would: the same values to the last bit. y first: its slab keeps the fewest
         d = [P[None, :, i] - c[:, None, i] for i in range(3)]
-        lx, ly, lz = (d[0] * Rk[:, None, 0, j] + d[1] * Rk[:, None, 1, j] + d[2] * Rk[:, None, 2, j]
-                      for j in range(3))
-        keep = ((np.abs(ly) < y_max) & (lz > z_lo) & (lz < z_hi)
-                & (lx ** 2 + ly ** 2 + (lz - probe_z_m) ** 2 <= r2))
-        k_i, n_i = np.nonzero(keep)
-        if len(n_i):
-            out_c.append(ks[k_i])
-            out_i.append(sel[n_i])
-            out_l.append(np.stack([lx[k_i, n_i], ly[k_i, n_i], lz[k_i, n_i]], axis=1))
+        ly = d[0] * Rk[:, None, 0, 1] + d[1] * Rk[:, None, 1, 1] + d[2] * Rk[:, None, 2, 1]
+        flat = np.flatnonzero(np.abs(ly) < y_max)
+        if len(flat) == 0:
+            continue
+        k_i, n_i = np.divmod(flat, len(sel))
+        dk = [di.ravel().take(flat) for di in d]
+        lx, lz = (dk[0] * Rk[:, 0, j].take(k_i) + dk[1] * Rk[:, 1, j].take(k_i) + dk[2] * Rk[:, 2, j].take(k_i)
+                  for j in (0, 2))
+        ly = ly.ravel().take(flat)
+        keep = (lz > z_lo) & (lz < z_hi) & (lx ** 2 + ly ** 2 + (lz - probe_z_m) ** 2 <= r2)
+        if keep.any():
+            out_c.append(ks[k_i[keep]])
+            out_i.append(sel[n_i[keep]])
+            out_l.append(np.stack([lx[keep], ly[keep], lz[keep]], axis=1))
     if not out_c:
         return empty
     return np.concatenate(out_c), np.concatenate(out_i), np.concatenate(out_l)
