@@ -140,7 +140,7 @@ def _markdown(summary: dict, meta: dict) -> str:
     for k, v in summary["parts"].items():
         lines.append(f"| {k} | {v['mean_iou']:.3f} | {v['n']} |")
     t = summary["timing"]
-    lines += ["", f"Grounding time per frame, one thread, 640x480 class: p50 {t['p50_ms']:.1f} ms wall "
+    lines += ["", f"Grounding time per frame, one thread: p50 {t['p50_ms']:.1f} ms wall "
                   f"(p95 {t['p95_ms']:.1f}), {t['cpu_p50_ms']:.1f} ms CPU; oracle grounder p50 "
                   f"{t['oracle_p50_ms']:.2f} ms; ratio {t['ratio_to_oracle']:.0f}x.", ""]
     return "\n".join(lines)
