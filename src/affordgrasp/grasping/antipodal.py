@@ -40,7 +40,13 @@ from scipy.spatial import cKDTree
 from ..errors import ConfigError, InputError
 from ..types import GRIPPER_DEPTH_M, GRIPPER_MAX_WIDTH_M, Grasps
 from .base import GraspContext, reachability
-from .collision import PANDA_HAND, evaluate_candidates, lowest_point_z, palm_and_sweep_collision
+from .collision import (
+    PANDA_HAND,
+    enclosure_fraction,
+    evaluate_candidates,
+    lowest_point_z,
+    palm_and_sweep_collision,
+)
 from .normals import as_cloud, estimate_normals, voxel_downsample
 
 #: Fewer target points than this give an empty result (not an error).
@@ -96,6 +102,12 @@ class AntipodalConfig:
     ik_checks: when ``context.extra["reachable"](T_camera_grasp) -> bool`` is given (a robot's IK),
         the best grasps up to this many are checked and only the reachable ones are returned.
     nms_dist_m / nms_angle_deg: non-maximum suppression radius (centre) and angle (approach).
+    enclosure_beyond_m: the part's points up to this far past the fingertips (along the approach,
+        between the fingers) count as the part the fingers stop short of (see
+        :func:`collision.enclosure_fraction`; the target cloud above the table's least band).
+    enclosure_floor / enclosure_full: the score is multiplied by 0 at an enclosed share of
+        ``enclosure_floor`` or less, rising linearly to 1 at ``enclosure_full`` (fingertips on the
+        noisy top of a thin part lying on the table: 0.1-0.5; reaching down to the table: 0.9-1).
     seed: RNG seed (deterministic sampling).
     """
 
@@ -140,6 +152,9 @@ class AntipodalConfig:
     occlusion_fill_m: float = 0.0
     occlusion_fill_step_m: float = 0.005
     collision_min_points: int = 1
+    enclosure_beyond_m: float = 0.02
+    enclosure_floor: float = 0.3
+    enclosure_full: float = 0.9
     seed: int = 0
 
     def __post_init__(self) -> None:
@@ -148,6 +163,8 @@ class AntipodalConfig:
         if not (0 < self.min_width_m < self.max_width_m <= GRIPPER_MAX_WIDTH_M):
             raise ConfigError("antipodal: need 0 < min_width_m < max_width_m <= "
                               f"{GRIPPER_MAX_WIDTH_M} (got {self.min_width_m}, {self.max_width_m})")
+        if not (0 <= self.enclosure_floor < self.enclosure_full <= 1 and self.enclosure_beyond_m >= 0):
+            raise ConfigError("antipodal: need 0 <= enclosure_floor < enclosure_full <= 1 and enclosure_beyond_m >= 0")
         if not (self.occlusion_fill_m >= 0 and self.occlusion_fill_step_m > 0):
             raise ConfigError("antipodal: need occlusion_fill_m >= 0 and occlusion_fill_step_m > 0")
         for name in ("num_seeds", "max_grasps", "normal_k", "max_target_points", "max_scene_points"):
@@ -348,6 +365,7 @@ class AntipodalGenerator:
         keep = (scene[:, 0] >= lo[0]) & (scene[:, 0] <= hi[0]) & (scene[:, 1] >= lo[1]) & (scene[:, 1] <= hi[1])
         scene = scene[keep]
         noisy, low_target = False, np.zeros((0, 3))
+        encl_pts = tgt
         table_z = context.extra.get("table_z_world") if isinstance(context.extra, dict) else None
         if table_z is None:
             table_z = estimate_table_height(scene, context.T_world_camera)
@@ -364,6 +382,7 @@ class AntipodalGenerator:
             noisy = band > cfg.table_band_m + 1e-9
             cut = band if not noisy else max(cfg.table_band_m, min(band, 0.5 * float(np.percentile(h_t, 90))))
             on_part = h_t > cut
+            encl_pts = tgt[h_t > cfg.table_band_m] if (h_t > cfg.table_band_m).sum() >= 4 else tgt
             if on_part.sum() >= 4:
                 tgt = tgt[on_part]
             if noisy:
@@ -482,6 +501,7 @@ class AntipodalGenerator:
         T_wc = None if context.T_world_camera is None else np.asarray(context.T_world_camera, dtype=float)
         use_table = table_z is not None and T_wc is not None
         palm_cloud = voxel_downsample(scn, cfg.palm_voxel_m)
+        encl_tree = cKDTree(encl_pts)
 
         def evaluate(R: np.ndarray, centres: np.ndarray):
             """Stage 1 (closing region, fingers, table) and stage 2 (palm, approach sweep) -> (valid, ev, centres)."""
@@ -522,6 +542,11 @@ class AntipodalGenerator:
                     survivors += int((~hit).sum())
                     if survivors >= cfg.min_survivors:
                         break
+            ev["enclosure"] = np.ones(len(valid))
+            if valid.any() and cfg.enclosure_beyond_m > 0:
+                k = np.flatnonzero(valid)
+                ev["enclosure"][k] = enclosure_fraction(R[k], fixed[k], ev["open_m"][k], encl_pts, PANDA_HAND,
+                                                        cfg.enclosure_beyond_m, tree=encl_tree)
             return valid, ev, fixed
 
         parts = []
@@ -592,7 +617,10 @@ class AntipodalGenerator:
             perp_h = perp - g[None, :] * (perp @ g)[:, None]
             s_torque = 1.0 - np.clip(np.linalg.norm(perp_h, axis=1) / cfg.torque_scale_m, 0, 1)
             score = 0.85 * score + 0.15 * s_torque
-        score = np.clip(score, 0, 1)
+        # fingertips stopping short of the part (on the noisy top of a thin part lying on the table)
+        s_encl = np.clip((ev["enclosure"][idx] - cfg.enclosure_floor) / (cfg.enclosure_full - cfg.enclosure_floor),
+                         0, 1)
+        score = np.clip(score * s_encl, 0, 1)
 
         keep = self._nms(cen, z, score, cfg.nms_dist_m, np.cos(np.deg2rad(cfg.nms_angle_deg)), cfg.max_grasps)
         R, cen, width, score = R[keep], cen[keep], width[keep], score[keep]

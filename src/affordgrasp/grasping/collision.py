@@ -246,3 +246,39 @@ def lowest_point_z(R: np.ndarray, centres: np.ndarray, open_m: np.ndarray, up: n
             + np.minimum(z0 * au[:, 2], z1 * au[:, 2])
         lows = np.minimum(lows, low)
     return lows
+
+
+def enclosure_fraction(R: np.ndarray, centres: np.ndarray, open_m: np.ndarray, part_pts: np.ndarray,
+                       model: GripperModel = PANDA_HAND, beyond_m: float = 0.02, min_points: int = 5,
+                       tree: cKDTree | None = None) -> np.ndarray:
+    """(C,) share of the part that the fingers enclose rather than stop short of.
+
+    Between the open fingers (|x| < open/2, |y| < finger_width/2, fingertip frame), the part points
+    over the pads' length (``finger_z_m``) are enclosed; those up to ``beyond_m`` past the fingertips
+    (further along the approach) are parts of the same cross-section that the fingers do not reach.
+    A grasp whose fingertips stop on the top of a part lying on the table (its contacts on the noisy
+    top surface of a depth camera) encloses little of it and slips; one whose fingertips reach past
+    the part encloses all of it (1.0). Fewer than ``min_points`` points in both zones: 1.0 (no evidence).
+    """
+    C = len(centres)
+    out = np.ones(C)
+    if C == 0 or len(part_pts) == 0:
+        return out
+    P = np.asarray(part_pts, float)
+    tree = tree if tree is not None else cKDTree(P)
+    fy = model.finger_width_m / 2.0
+    z0, z1 = model.finger_z_m
+    z_hi = z1 + float(beyond_m)
+    half = np.asarray(open_m, float) / 2.0
+    radius = float(np.sqrt(float(np.max(half)) ** 2 + fy ** 2 + (0.5 * (z_hi - z0)) ** 2))
+    cand, _, loc = _local_pairs(tree, P, R, centres, 0.5 * (z0 + z_hi), radius)
+    if len(cand) == 0:
+        return out
+    slab = (np.abs(loc[:, 1]) < fy) & (np.abs(loc[:, 0]) < half[cand])
+    z = loc[:, 2]
+    n_in = np.bincount(cand[slab & (z > z0) & (z <= z1)], minlength=C)
+    n_out = np.bincount(cand[slab & (z > z1) & (z <= z_hi)], minlength=C)
+    n = n_in + n_out
+    enough = n >= max(1, int(min_points))
+    out[enough] = n_in[enough] / n[enough]
+    return out
