@@ -107,7 +107,8 @@ class AntipodalConfig:
         :func:`collision.enclosure_fraction`; the target cloud above the table's least band).
     enclosure_floor / enclosure_full: the score is multiplied by 0 at an enclosed share of
         ``enclosure_floor`` or less, rising linearly to 1 at ``enclosure_full`` (fingertips on the
-        noisy top of a thin part lying on the table: 0.1-0.5; reaching down to the table: 0.9-1).
+        noisy top of a thin part lying on the table: 0.1-0.5; reaching down to the table: 0.9-1; a
+        top grasp 1 cm deep on a standing box: 0.7-0.9).
     seed: RNG seed (deterministic sampling).
     """
 
@@ -152,9 +153,9 @@ class AntipodalConfig:
     occlusion_fill_m: float = 0.0
     occlusion_fill_step_m: float = 0.005
     collision_min_points: int = 1
-    enclosure_beyond_m: float = 0.02
-    enclosure_floor: float = 0.3
-    enclosure_full: float = 0.9
+    enclosure_beyond_m: float = 0.01
+    enclosure_floor: float = 0.35
+    enclosure_full: float = 0.75
     seed: int = 0
 
     def __post_init__(self) -> None:
