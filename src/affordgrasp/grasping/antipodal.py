@@ -102,13 +102,15 @@ class AntipodalConfig:
     ik_checks: when ``context.extra["reachable"](T_camera_grasp) -> bool`` is given (a robot's IK),
         the best grasps up to this many are checked and only the reachable ones are returned.
     nms_dist_m / nms_angle_deg: non-maximum suppression radius (centre) and angle (approach).
-    enclosure_beyond_m: the part's points up to this far past the fingertips (along the approach,
-        between the fingers) count as the part the fingers stop short of (see
-        :func:`collision.enclosure_fraction`; the target cloud above the table's least band).
-    enclosure_floor / enclosure_full: the score is multiplied by 0 at an enclosed share of
-        ``enclosure_floor`` or less, rising linearly to 1 at ``enclosure_full`` (fingertips on the
-        noisy top of a thin part lying on the table: 0.1-0.5; reaching down to the table: 0.9-1; a
-        top grasp 1 cm deep on a standing box: 0.7-0.9).
+    enclosure_part_max_m: a part whose points lie below this height above the table (90th percentile)
+        lies on the table, and the fingers are expected to reach down around it: candidates on it are
+        judged by the share of its cross-section they enclose (see :func:`collision.enclosure_fraction`;
+        the part's points above the table's least band, ``enclosure_beyond_m`` past the fingertips).
+        Taller parts (a standing box, a mug's handle) are not judged so. 0 turns the test off.
+    enclosure_floor / enclosure_full: a candidate enclosing ``enclosure_floor`` or less of such a part
+        is rejected (its fingertips stop on the top of the part - on the noisy top surface of a depth
+        camera: 0.1-0.5 - and it slips); above, the score is multiplied by a factor rising linearly to
+        1 at ``enclosure_full`` (fingertips down to the table: 0.9-1).
     seed: RNG seed (deterministic sampling).
     """
 
@@ -153,9 +155,10 @@ class AntipodalConfig:
     occlusion_fill_m: float = 0.0
     occlusion_fill_step_m: float = 0.005
     collision_min_points: int = 1
-    enclosure_beyond_m: float = 0.01
-    enclosure_floor: float = 0.35
-    enclosure_full: float = 0.75
+    enclosure_part_max_m: float = 0.04
+    enclosure_beyond_m: float = 0.02
+    enclosure_floor: float = 0.3
+    enclosure_full: float = 0.8
     seed: int = 0
 
     def __post_init__(self) -> None:
@@ -164,8 +167,10 @@ class AntipodalConfig:
         if not (0 < self.min_width_m < self.max_width_m <= GRIPPER_MAX_WIDTH_M):
             raise ConfigError("antipodal: need 0 < min_width_m < max_width_m <= "
                               f"{GRIPPER_MAX_WIDTH_M} (got {self.min_width_m}, {self.max_width_m})")
-        if not (0 <= self.enclosure_floor < self.enclosure_full <= 1 and self.enclosure_beyond_m >= 0):
-            raise ConfigError("antipodal: need 0 <= enclosure_floor < enclosure_full <= 1 and enclosure_beyond_m >= 0")
+        if not (0 <= self.enclosure_floor < self.enclosure_full <= 1 and self.enclosure_beyond_m > 0
+                and self.enclosure_part_max_m >= 0):
+            raise ConfigError("antipodal: need 0 <= enclosure_floor < enclosure_full <= 1, enclosure_beyond_m > 0 "
+                              "and enclosure_part_max_m >= 0")
         if not (self.occlusion_fill_m >= 0 and self.occlusion_fill_step_m > 0):
             raise ConfigError("antipodal: need occlusion_fill_m >= 0 and occlusion_fill_step_m > 0")
         for name in ("num_seeds", "max_grasps", "normal_k", "max_target_points", "max_scene_points"):
@@ -366,7 +371,7 @@ class AntipodalGenerator:
         keep = (scene[:, 0] >= lo[0]) & (scene[:, 0] <= hi[0]) & (scene[:, 1] >= lo[1]) & (scene[:, 1] <= hi[1])
         scene = scene[keep]
         noisy, low_target = False, np.zeros((0, 3))
-        encl_pts = tgt
+        encl_pts = None  # the points of a part lying on the table (see enclosure_part_max_m)
         table_z = context.extra.get("table_z_world") if isinstance(context.extra, dict) else None
         if table_z is None:
             table_z = estimate_table_height(scene, context.T_world_camera)
@@ -383,7 +388,9 @@ class AntipodalGenerator:
             noisy = band > cfg.table_band_m + 1e-9
             cut = band if not noisy else max(cfg.table_band_m, min(band, 0.5 * float(np.percentile(h_t, 90))))
             on_part = h_t > cut
-            encl_pts = tgt[h_t > cfg.table_band_m] if (h_t > cfg.table_band_m).sum() >= 4 else tgt
+            above = h_t > cfg.table_band_m
+            if above.sum() >= MIN_POINTS and float(np.percentile(h_t[above], 90)) < cfg.enclosure_part_max_m:
+                encl_pts = tgt[above]
             if on_part.sum() >= 4:
                 tgt = tgt[on_part]
             if noisy:
@@ -502,7 +509,7 @@ class AntipodalGenerator:
         T_wc = None if context.T_world_camera is None else np.asarray(context.T_world_camera, dtype=float)
         use_table = table_z is not None and T_wc is not None
         palm_cloud = voxel_downsample(scn, cfg.palm_voxel_m)
-        encl_tree = cKDTree(encl_pts)
+        encl_tree = cKDTree(encl_pts) if encl_pts is not None else None
 
         def evaluate(R: np.ndarray, centres: np.ndarray):
             """Stage 1 (closing region, fingers, table) and stage 2 (palm, approach sweep) -> (valid, ev, centres)."""
@@ -527,6 +534,14 @@ class AntipodalGenerator:
                 # world z of a camera-frame point p is (-g) . p + T[2, 3]
                 low = lowest_point_z(R, fixed, ev["open_m"], -g) + T_wc[2, 3]
                 valid &= low > table_z + cfg.table_clearance_m
+            ev["enclosure"] = np.ones(len(valid))
+            if valid.any() and encl_tree is not None:
+                k = np.flatnonzero(valid)
+                ev["enclosure"][k] = enclosure_fraction(R[k], fixed[k], ev["open_m"][k], encl_pts, PANDA_HAND,
+                                                        cfg.enclosure_beyond_m, tree=encl_tree)
+                short = valid & (ev["enclosure"] <= cfg.enclosure_floor)
+                valid &= ~short
+                ev["reason"][short] = 5
             if valid.any():
                 pre = ev["support"] * 0.02 + np.clip(R[:, :, 2] @ g, 0, 1)
                 cand_idx = np.flatnonzero(valid)
@@ -543,11 +558,6 @@ class AntipodalGenerator:
                     survivors += int((~hit).sum())
                     if survivors >= cfg.min_survivors:
                         break
-            ev["enclosure"] = np.ones(len(valid))
-            if valid.any() and cfg.enclosure_beyond_m > 0:
-                k = np.flatnonzero(valid)
-                ev["enclosure"][k] = enclosure_fraction(R[k], fixed[k], ev["open_m"][k], encl_pts, PANDA_HAND,
-                                                        cfg.enclosure_beyond_m, tree=encl_tree)
             return valid, ev, fixed
 
         parts = []
@@ -582,7 +592,8 @@ class AntipodalGenerator:
         counts = {"candidates": int(n_cand), "antipodal_pairs": int(n_pairs),
                   "valid": int(valid.sum()),
                   "rejected": {name: int((ev["reason"] == code).sum()) for code, name in
-                               ((1, "empty_region"), (2, "width"), (3, "no_target"), (4, "collision"))}}
+                               ((1, "empty_region"), (2, "width"), (3, "no_target"), (4, "collision"),
+                                (5, "short_of_part"))}}
         if not valid.any():
             g_empty = self._empty("no collision-free antipodal grasp on the target", t0)
             g_empty.info.update(counts)

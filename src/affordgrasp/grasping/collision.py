@@ -249,7 +249,7 @@ def lowest_point_z(R: np.ndarray, centres: np.ndarray, open_m: np.ndarray, up: n
 
 
 def enclosure_fraction(R: np.ndarray, centres: np.ndarray, open_m: np.ndarray, part_pts: np.ndarray,
-                       model: GripperModel = PANDA_HAND, beyond_m: float = 0.01, min_points: int = 5,
+                       model: GripperModel = PANDA_HAND, beyond_m: float = 0.02, min_points: int = 5,
                        tree: cKDTree | None = None) -> np.ndarray:
     """(C,) share of the part that the fingers enclose rather than stop short of.
 
