@@ -78,6 +78,9 @@ class AntipodalConfig:
         table): stations along the part's long axis (principal axis of its points in the
         horizontal plane), fingers closing across it, centred on the part's cross-section.
     axis_depths_m: fingertip centre this far below the top of the part at each station (metres).
+    upright_stations / upright_min_ratio / upright_max_width_m: side frames centred on the axis of an
+        upright thin part (see :func:`upright_axis_frames`), tried with the side approaches: heights
+        along it, least height / width ratio, widest horizontal extent (metres).
     axis_tilts_deg: approach tilts about the long axis (0 = straight down), degrees.
     axis_pitch_deg: extra approach tilts about the closing axis (untilted about the long axis), degrees.
     normal_k: neighbours for the PCA normals.
@@ -96,6 +99,11 @@ class AntipodalConfig:
         camera ray, so that a finger or the palm does not land on the hidden back of a neighbour
         (0 = only what the camera sees is an obstacle).
     occlusion_fill_step_m: spacing of the filled points along the ray.
+    collision_min_points: a finger, the palm or the approach sweep collides when at least this many
+        obstacle points lie in it.
+    noisy_collision_min_points: the same on noisy depth (the table band wider than its least value):
+        a depth camera's stray points (noise spikes of the table above its band, mixed pixels) are
+        single points, while a real obstacle fills a finger box with many at the scene voxel.
     max_grasps: grasps returned (best first).
     max_stage2: batch size of the palm and approach-sweep check (best preliminary score first).
     min_survivors: batches stop once this many candidates passed every check.
@@ -152,9 +160,13 @@ class AntipodalConfig:
     axis_depths_m: tuple = (0.01, 0.02)
     axis_tilts_deg: tuple = (0.0, 20.0, -20.0, 40.0, -40.0)
     axis_pitch_deg: tuple = (20.0, -20.0)
+    upright_stations: int = 5
+    upright_min_ratio: float = 2.0
+    upright_max_width_m: float = 0.03
     occlusion_fill_m: float = 0.0
     occlusion_fill_step_m: float = 0.005
     collision_min_points: int = 1
+    noisy_collision_min_points: int = 3
     enclosure_part_max_m: float = 0.04
     enclosure_beyond_m: float = 0.02
     enclosure_floor: float = 0.3
@@ -208,8 +220,12 @@ def gravity_in_camera(T_world_camera: np.ndarray | None) -> np.ndarray:
 
 
 def estimate_table_height(scene_pts_cam: np.ndarray, T_world_camera: np.ndarray | None,
-                          bin_m: float = 0.004) -> float | None:
-    """Height (world z, metres) of the dominant horizontal plane of the scene, or None."""
+                          bin_m: float = 0.004, refine_m: float = 0.012) -> float | None:
+    """Height (world z, metres) of the dominant horizontal plane of the scene, or None.
+
+    The fullest ``bin_m`` height bin holds the plane; its height is then the median of the points
+    within ``refine_m`` of it, twice (on a noisy depth camera - 7 mm of noise at 0.8 m - the fullest
+    bin alone lands anywhere within 2-3 mm of the table; on exact depth the median is the plane's)."""
     if T_world_camera is None or len(scene_pts_cam) < 50:
         return None
     T = np.asarray(T_world_camera, dtype=float)
@@ -224,7 +240,12 @@ def estimate_table_height(scene_pts_cam: np.ndarray, T_world_camera: np.ndarray 
     # only trust a plane that holds a fair share of the points
     if sel.sum() < 0.15 * len(zw):
         return None
-    return float(np.median(zw[sel]))
+    z = float(np.median(zw[sel]))
+    for _ in range(2):
+        near = zw[np.abs(zw - z) < refine_m]
+        if len(near):
+            z = float(np.median(near))
+    return z
 
 
 def axis_frames(tgt: np.ndarray, g: np.ndarray, cfg: AntipodalConfig,
@@ -278,6 +299,54 @@ def axis_frames(tgt: np.ndarray, g: np.ndarray, cfg: AntipodalConfig,
     R_out = np.broadcast_to(R_var[None, :, None], (n_s, n_v, n_d, 3, 3)).reshape(-1, 3, 3).copy()
     c_out = np.broadcast_to((bases[:, None, :] - depths[:, None] * up[None, :])[:, None], (n_s, n_v, n_d, 3))
     return R_out, c_out.reshape(-1, 3).copy()
+
+
+def upright_axis_frames(tgt: np.ndarray, g: np.ndarray, cfg: AntipodalConfig) -> tuple[np.ndarray, np.ndarray]:
+    """Side frames centred on the axis of an upright thin part (a wine glass's stem): (K, 3, 3)
+    rotations and (K, 3) fingertip centres (camera frame), or empty arrays for other parts.
+
+    A part counts as upright and thin when its height (10th-90th percentile along ``-g``) is at
+    least ``upright_min_ratio`` times its horizontal extent (10th-90th percentile along its widest
+    horizontal direction) and that extent is under ``upright_max_width_m``. A camera sees only its
+    front, noisily on a thin part: the axis is put behind the points' horizontal median by half the
+    part's extent across the line of sight. At ``upright_stations`` heights along it, the approaches
+    are those of the side frames (``side_azimuths`` x ``side_elevations_deg``), fingers closing
+    horizontally, the fingertip centre on the axis.
+    """
+    empty = np.zeros((0, 3, 3)), np.zeros((0, 3))
+    if cfg.upright_stations <= 0 or cfg.side_azimuths <= 0 or len(tgt) < MIN_POINTS:
+        return empty
+    up = -g
+    h = tgt @ up
+    flat = tgt - np.outer(h, up)
+    h_lo, h_hi = np.percentile(h, [10, 90])
+    centred = flat - np.median(flat, axis=0)
+    _, _, vt = np.linalg.svd(centred, full_matrices=False)
+    wide = _unit(vt[0] - up * (vt[0] @ up))
+    w_lo, w_hi = np.percentile(centred @ wide, [10, 90])
+    extent = float(w_hi - w_lo)
+    if extent > cfg.upright_max_width_m or (h_hi - h_lo) < cfg.upright_min_ratio * max(extent, 1e-3):
+        return empty
+    view = np.median(flat, axis=0)  # horizontal line of sight from the camera (the origin)
+    view = _unit(view - up * (view @ up))
+    across = np.cross(up, view)
+    a_lo, a_hi = np.percentile(centred @ across, [10, 90])
+    axis_xy = np.median(flat, axis=0) + view * float(np.clip(0.5 * (a_hi - a_lo), 0.002, 0.015))
+    stations = np.linspace(h_lo, h_hi, cfg.upright_stations)
+    centres = axis_xy[None, :] + stations[:, None] * up[None, :]
+    ref = _unit(np.cross(g, view))
+    ref2 = np.cross(g, ref)
+    R_out, c_out = [], []
+    for k in range(cfg.side_azimuths):
+        ang = 2 * np.pi * k / cfg.side_azimuths
+        horiz = np.cos(ang) * ref + np.sin(ang) * ref2
+        xdir = np.cross(g, horiz)
+        for elev in cfg.side_elevations_deg:
+            e = np.deg2rad(elev)
+            zdir = np.cos(e) * horiz + np.sin(e) * g
+            R_out.append(_frames(np.tile(zdir, (len(centres), 1)), np.tile(xdir, (len(centres), 1))))
+            c_out.append(centres)
+    return np.concatenate(R_out), np.concatenate(c_out)
 
 
 def table_band(heights_m: np.ndarray, least_m: float, most_m: float) -> float:
@@ -504,12 +573,17 @@ class AntipodalGenerator:
                     Rk = _frames(np.tile(zdir, (n_seeds, 1)), np.tile(xdir, (n_seeds, 1)))
                     side_R.append(Rk)
                     side_c.append(centre_side)
+        R_up, c_up = upright_axis_frames(tgt, g, cfg)
+        if len(R_up):
+            side_R.append(R_up)
+            side_c.append(c_up)
         if not R_list and not side_R:
             return self._empty("no candidate frames", t0)
         T_wc = None if context.T_world_camera is None else np.asarray(context.T_world_camera, dtype=float)
         use_table = table_z is not None and T_wc is not None
         palm_cloud = voxel_downsample(scn, cfg.palm_voxel_m)
         encl_tree = cKDTree(encl_pts) if encl_pts is not None else None
+        min_hits = max(cfg.collision_min_points, cfg.noisy_collision_min_points) if noisy else cfg.collision_min_points
 
         def evaluate(R: np.ndarray, centres: np.ndarray):
             """Stage 1 (closing region, fingers, table) and stage 2 (palm, approach sweep) -> (valid, ev, centres)."""
@@ -521,7 +595,7 @@ class AntipodalGenerator:
                 fix = (deficit > 0) & (deficit < cfg.max_raise_m)
                 centres[fix] -= deficit[fix][:, None] * g[None, :]
             ev = evaluate_candidates(R, centres, scn, scn_is_target, PANDA_HAND, cfg.open_margin_m,
-                                     cfg.min_width_m, tree=s_tree, min_hits=cfg.collision_min_points)
+                                     cfg.min_width_m, tree=s_tree, min_hits=min_hits)
             valid = ev["valid"] & (ev["width_m"] <= cfg.max_width_m) & (ev["support"] >= cfg.min_support)
             if cfg.contacts_on_target:
                 on_t = np.zeros(len(valid), bool)
@@ -552,7 +626,7 @@ class AntipodalGenerator:
                 for a in range(0, len(cand_idx), cfg.max_stage2):
                     batch = cand_idx[a:a + cfg.max_stage2]
                     hit = palm_and_sweep_collision(R[batch], fixed[batch], ev["open_m"][batch], palm_cloud,
-                                                   PANDA_HAND, min_hits=cfg.collision_min_points)
+                                                   PANDA_HAND, min_hits=min_hits)
                     valid[batch[~hit]] = True
                     ev["reason"][batch[hit]] = 4
                     survivors += int((~hit).sum())
