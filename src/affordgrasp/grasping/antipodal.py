@@ -72,6 +72,9 @@ class AntipodalConfig:
     side_azimuths: horizontal approach directions tried at each seed (0 = none).
     side_depth_m: fingertip centre this far inside the surface (along -normal) for side approaches.
     side_elevations_deg: downward tilts of the side approaches (0 = horizontal).
+    side_probe_azimuths: with a reachability callback, the side approaches are those of this many
+        evenly spaced directions whose probe grasp is reachable (see :func:`side_directions`; 0 = always
+        ``side_azimuths`` all round). side_probe_elevation_deg: the probes' downward tilt (degrees).
     side_trigger: part-axis frames, then side approaches, are tried only when fewer grasps than this
         survive the sources before them.
     axis_samples: part-axis frames (for parts seen from one side, such as a handle lying on the
@@ -140,7 +143,9 @@ class AntipodalConfig:
     region_depths_m: tuple = (0.01, 0.025)
     side_azimuths: int = 12
     side_depth_m: float = 0.006
-    side_elevations_deg: tuple = (5.0, 12.0, 18.0)
+    side_elevations_deg: tuple = (5.0, 12.0, 18.0, 30.0, 45.0)
+    side_probe_azimuths: int = 24
+    side_probe_elevation_deg: float = 30.0
     side_trigger: int = 8
     normal_k: int = 12
     min_support: int = 3
@@ -301,7 +306,8 @@ def axis_frames(tgt: np.ndarray, g: np.ndarray, cfg: AntipodalConfig,
     return R_out, c_out.reshape(-1, 3).copy()
 
 
-def upright_axis_frames(tgt: np.ndarray, g: np.ndarray, cfg: AntipodalConfig) -> tuple[np.ndarray, np.ndarray]:
+def upright_axis_frames(tgt: np.ndarray, g: np.ndarray, cfg: AntipodalConfig,
+                        dirs: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """Side frames centred on the axis of an upright thin part (a wine glass's stem): (K, 3, 3)
     rotations and (K, 3) fingertip centres (camera frame), or empty arrays for other parts.
 
@@ -310,11 +316,11 @@ def upright_axis_frames(tgt: np.ndarray, g: np.ndarray, cfg: AntipodalConfig) ->
     horizontal direction) and that extent is under ``upright_max_width_m``. A camera sees only its
     front, noisily on a thin part: the axis is put behind the points' horizontal median by half the
     part's extent across the line of sight. At ``upright_stations`` heights along it, the approaches
-    are those of the side frames (``side_azimuths`` x ``side_elevations_deg``), fingers closing
-    horizontally, the fingertip centre on the axis.
+    are those of the side frames (the horizontal directions ``dirs`` (K, 3) x ``side_elevations_deg``),
+    fingers closing horizontally, the fingertip centre on the axis.
     """
     empty = np.zeros((0, 3, 3)), np.zeros((0, 3))
-    if cfg.upright_stations <= 0 or cfg.side_azimuths <= 0 or len(tgt) < MIN_POINTS:
+    if cfg.upright_stations <= 0 or len(dirs) == 0 or len(tgt) < MIN_POINTS:
         return empty
     up = -g
     h = tgt @ up
@@ -334,18 +340,65 @@ def upright_axis_frames(tgt: np.ndarray, g: np.ndarray, cfg: AntipodalConfig) ->
     axis_xy = np.median(flat, axis=0) + view * float(np.clip(0.5 * (a_hi - a_lo), 0.002, 0.015))
     stations = np.linspace(h_lo, h_hi, cfg.upright_stations)
     centres = axis_xy[None, :] + stations[:, None] * up[None, :]
-    ref = _unit(np.cross(g, view))
-    ref2 = np.cross(g, ref)
     R_out, c_out = [], []
-    for k in range(cfg.side_azimuths):
-        ang = 2 * np.pi * k / cfg.side_azimuths
-        horiz = np.cos(ang) * ref + np.sin(ang) * ref2
+    for horiz in dirs:
         xdir = np.cross(g, horiz)
         for elev in cfg.side_elevations_deg:
             e = np.deg2rad(elev)
             zdir = np.cos(e) * horiz + np.sin(e) * g
             R_out.append(_frames(np.tile(zdir, (len(centres), 1)), np.tile(xdir, (len(centres), 1))))
             c_out.append(centres)
+    return np.concatenate(R_out), np.concatenate(c_out)
+
+
+def side_directions(reach, cfg: AntipodalConfig, g: np.ndarray, ref: np.ndarray,
+                    centre: np.ndarray) -> np.ndarray:
+    """(K, 3) horizontal approach directions of the side frames (camera frame, perpendicular to ``g``).
+
+    Without a reachability callback ``reach`` (pose -> bool): ``side_azimuths`` evenly spaced ones,
+    starting at ``ref``. With it, the ``side_probe_azimuths`` evenly spaced directions of which a
+    probe grasp (fingertip centre at ``centre``, tilted down by ``side_probe_elevation_deg``, fingers
+    closing horizontally) is reachable: the approaches come from the arm's reachable cone, sampled more
+    finely there, instead of being sampled all round and filtered afterwards (all round when no probe
+    is reachable)."""
+    ref2 = np.cross(g, ref)
+
+    def ring(n: int) -> np.ndarray:
+        ang = 2 * np.pi * np.arange(n) / n
+        return np.cos(ang)[:, None] * ref[None, :] + np.sin(ang)[:, None] * ref2[None, :]
+
+    default = ring(cfg.side_azimuths) if cfg.side_azimuths > 0 else np.zeros((0, 3))
+    if reach is None or cfg.side_probe_azimuths <= 0 or len(default) == 0:
+        return default
+    e = np.deg2rad(cfg.side_probe_elevation_deg)
+    probes = ring(cfg.side_probe_azimuths)
+    z = np.cos(e) * probes + np.sin(e) * g[None, :]
+    R = _frames(z, np.cross(g[None, :], probes))
+    ok = []
+    for k in range(len(probes)):
+        T = np.eye(4)
+        T[:3, :3] = R[k]
+        T[:3, 3] = centre - GRIPPER_DEPTH_M * z[k]
+        ok.append(bool(reach(T)))
+    return probes[np.asarray(ok)] if any(ok) else default
+
+
+def side_frames(p: np.ndarray, n_p: np.ndarray, g: np.ndarray, dirs: np.ndarray,
+                cfg: AntipodalConfig) -> tuple[np.ndarray, np.ndarray]:
+    """Side frames at the seeds ``p`` (normals ``n_p``): for each horizontal direction of ``dirs``
+    and each of ``side_elevations_deg``, fingers closing horizontally, the fingertip centre
+    ``side_depth_m`` inside the surface. (K, 3, 3) rotations, (K, 3) centres."""
+    R_out, c_out = [], []
+    centre_side = p - cfg.side_depth_m * n_p
+    for horiz_dir in dirs:
+        xdir = np.cross(g, horiz_dir)
+        for elev in cfg.side_elevations_deg:
+            e = np.deg2rad(elev)
+            zdir = np.cos(e) * horiz_dir + np.sin(e) * g
+            R_out.append(_frames(np.tile(zdir, (len(p), 1)), np.tile(xdir, (len(p), 1))))
+            c_out.append(centre_side)
+    if not R_out:
+        return np.zeros((0, 3, 3)), np.zeros((0, 3))
     return np.concatenate(R_out), np.concatenate(c_out)
 
 
@@ -557,28 +610,16 @@ class AntipodalGenerator:
                     R_list.append(Rk)
                     c_list.append(pp + dep * zz)
                     src_list.append(np.ones(len(pp), int))
-        # horizontal approaches from several azimuths, closing horizontal (parts under overhangs: stems)
-        side_R: list[np.ndarray] = []
-        side_c: list[np.ndarray] = []
-        if cfg.side_azimuths > 0:
-            ref2 = np.cross(g, ref)
-            centre_side = p - cfg.side_depth_m * n_p
-            for k in range(cfg.side_azimuths):
-                ang = 2 * np.pi * k / cfg.side_azimuths
-                horiz_dir = np.cos(ang) * ref + np.sin(ang) * ref2
-                xdir = np.cross(g, horiz_dir)
-                for elev in cfg.side_elevations_deg:
-                    e = np.deg2rad(elev)
-                    zdir = np.cos(e) * horiz_dir + np.sin(e) * g
-                    Rk = _frames(np.tile(zdir, (n_seeds, 1)), np.tile(xdir, (n_seeds, 1)))
-                    side_R.append(Rk)
-                    side_c.append(centre_side)
-        R_up, c_up = upright_axis_frames(tgt, g, cfg)
-        if len(R_up):
-            side_R.append(R_up)
-            side_c.append(c_up)
-        if not R_list and not side_R:
+        if not R_list and cfg.side_azimuths <= 0:
             return self._empty("no candidate frames", t0)
+
+        def side_candidates() -> tuple[np.ndarray, np.ndarray]:
+            # horizontal approaches (parts under overhangs: stems), from the arm's reachable directions
+            dirs = side_directions(reachability(context), cfg, g, ref, tgt.mean(axis=0))
+            R_s, c_s = side_frames(p, n_p, g, dirs, cfg)
+            R_u, c_u = upright_axis_frames(tgt, g, cfg, dirs)
+            return np.concatenate([R_s, R_u]), np.concatenate([c_s, c_u])
+
         T_wc = None if context.T_world_camera is None else np.asarray(context.T_world_camera, dtype=float)
         use_table = table_z is not None and T_wc is not None
         palm_cloud = voxel_downsample(scn, cfg.palm_voxel_m)
@@ -645,11 +686,12 @@ class AntipodalGenerator:
             if len(R3):
                 parts.append((R3, *evaluate(R3, c3), np.full(len(R3), 3)))
                 out = self._finish(parts, context, cfg, scn, s_tree, obj, g, cos_cone, n_pairs, table_z, t0)
-        if side_R and len(out) < cfg.side_trigger:
+        if cfg.side_azimuths > 0 and len(out) < cfg.side_trigger:
             # few (reachable) grasps from above: add side approaches and rank everything again
-            R2 = np.concatenate(side_R)
-            parts.append((R2, *evaluate(R2, np.concatenate(side_c)), np.full(len(R2), 2)))
-            out = self._finish(parts, context, cfg, scn, s_tree, obj, g, cos_cone, n_pairs, table_z, t0)
+            R2, c2 = side_candidates()
+            if len(R2):
+                parts.append((R2, *evaluate(R2, c2), np.full(len(R2), 2)))
+                out = self._finish(parts, context, cfg, scn, s_tree, obj, g, cos_cone, n_pairs, table_z, t0)
         return out
 
     # ------------------------------------------------------------------
