@@ -120,8 +120,9 @@ class AntipodalConfig:
         Taller parts (a standing box, a mug's handle) are not judged so. 0 turns the test off.
     enclosure_floor / enclosure_full: a candidate enclosing ``enclosure_floor`` or less of such a part
         is rejected (its fingertips stop on the top of the part - on the noisy top surface of a depth
-        camera: 0.1-0.5 - and it slips); above, the score is multiplied by a factor rising linearly to
-        1 at ``enclosure_full`` (fingertips down to the table: 0.9-1).
+        camera: 0.1-0.55, the noise above the part counting as enclosed - and it slips); above, the
+        score is multiplied by a factor rising linearly to 1 at ``enclosure_full`` (fingertips down
+        to the table: 0.9-1).
     seed: RNG seed (deterministic sampling).
     """
 
@@ -174,8 +175,8 @@ class AntipodalConfig:
     noisy_collision_min_points: int = 3
     enclosure_part_max_m: float = 0.04
     enclosure_beyond_m: float = 0.02
-    enclosure_floor: float = 0.3
-    enclosure_full: float = 0.8
+    enclosure_floor: float = 0.6
+    enclosure_full: float = 0.9
     seed: int = 0
 
     def __post_init__(self) -> None:
