@@ -11,6 +11,7 @@ per-stage wall times are recorded in ``result.timings_ms``.
 
 from __future__ import annotations
 
+import copy
 import time
 from collections.abc import Sequence
 from dataclasses import asdict, dataclass, field, replace
@@ -212,25 +213,76 @@ def _target_roi(observation: Observation, grounding: Grounding | None,
     depth; wider than any generator's collision crop), where the depth is worth cleaning."""
     if grounding is None or grounding.object_mask is None:
         return None
-    m = np.asarray(grounding.object_mask, bool) & observation.valid_depth
+    m = np.asarray(grounding.object_mask, bool)
+    if not m.any():
+        return None
+    w0, _, u0, _ = w = _mask_window(m)
+    depth = observation.depth_m[w[0]:w[1], w[2]:w[3]]
+    m = m[w[0]:w[1], w[2]:w[3]] & np.isfinite(depth) & (depth > 0)
     if not m.any():
         return None
     vs, us = np.nonzero(m)
+    vs, us = vs + w0, us + u0
     z = float(np.median(observation.depth_m[vs, us]))
     K = observation.intrinsics
     mu, mv = int(np.ceil(margin_m * K.fx / z)), int(np.ceil(margin_m * K.fy / z))
     return vs.min() - mv, vs.max() + mv + 1, us.min() - mu, us.max() + mu + 1
 
 
-def _xyz_image(depth_m: np.ndarray, K) -> np.ndarray:
-    """(H, W, 3) float64 camera-frame point of every pixel (the same arithmetic, and so the same
-    values, as :func:`affordgrasp.types.depth_to_points_cam`; only valid pixels mean anything)."""
-    z = np.asarray(depth_m, dtype=np.float32).astype(np.float64)
-    u = np.arange(z.shape[1])
-    v = np.arange(z.shape[0])
+def _xyz_planes(depth_m: np.ndarray, K, window: tuple[int, int, int, int] | None = None
+                ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """(x, y, z) float64 camera-frame coordinates of every pixel of ``window`` (v0, v1, u0, u1; the
+    whole image when None), each (v1 - v0, u1 - u0): the same arithmetic, and so the same values, as
+    :func:`affordgrasp.types.depth_to_points_cam`; only valid pixels mean anything."""
+    v0, v1, u0, u1 = window if window is not None else (0, depth_m.shape[0], 0, depth_m.shape[1])
+    z = np.asarray(depth_m[v0:v1, u0:u1], dtype=np.float32).astype(np.float64)
+    u = np.arange(u0, u1)
+    v = np.arange(v0, v1)
     x = (u[None, :] - K.cx) * z / K.fx
     y = (v[:, None] - K.cy) * z / K.fy
-    return np.stack([x, y, z], axis=-1)
+    return x, y, z
+
+
+def _points(planes: tuple[np.ndarray, np.ndarray, np.ndarray], mask: np.ndarray) -> np.ndarray:
+    """(N, 3) points of the pixels in ``mask`` (same shape as the planes), row-major order."""
+    x, y, z = planes
+    return np.stack([x[mask], y[mask], z[mask]], axis=1) if mask.any() else np.zeros((0, 3))
+
+
+def _grid_points(depth_m: np.ndarray, K, step: int) -> np.ndarray:
+    """(N, 3) camera-frame points of the valid pixels of every ``step``-th row and column, in
+    row-major order (the same points as ``depth_to_points_cam`` over that grid mask)."""
+    z = np.asarray(depth_m, dtype=np.float32)[::step, ::step]
+    v, u = np.nonzero(np.isfinite(z) & (z > 0))
+    zz = z[v, u].astype(np.float64)
+    v, u = v * step, u * step
+    return np.stack([(u - K.cx) * zz / K.fx, (v - K.cy) * zz / K.fy, zz], axis=1)
+
+
+def _mask_window(mask: np.ndarray) -> tuple[int, int, int, int]:
+    """(v0, v1, u0, u1) the bounding rows / columns of a non-empty (H, W) bool mask."""
+    rows = np.flatnonzero(mask.any(axis=1))
+    cols = np.flatnonzero(mask.any(axis=0))
+    return int(rows[0]), int(rows[-1]) + 1, int(cols[0]), int(cols[-1]) + 1
+
+
+def _box_window(lo: np.ndarray, hi: np.ndarray, K, shape: tuple[int, int]) -> tuple[int, int, int, int]:
+    """(v0, v1, u0, u1): the pixels onto which the camera-frame box [lo, hi] projects (all of them:
+    x / z and y / z are extreme at the box's corners); the whole image when the box reaches the
+    camera's plane."""
+    H, W = shape
+    z0, z1 = float(lo[2]), float(hi[2])
+    if not z0 > 1e-3:
+        return 0, H, 0, W
+
+    def span(a: float, b: float, f: float, c: float, n: int) -> tuple[int, int]:
+        lo_r = a / z1 if a >= 0 else a / z0
+        hi_r = b / z0 if b >= 0 else b / z1
+        return max(0, int(np.floor(f * lo_r + c)) - 1), min(n, int(np.ceil(f * hi_r + c)) + 2)
+
+    u0, u1 = span(float(lo[0]), float(hi[0]), K.fx, K.cx, W)
+    v0, v1 = span(float(lo[1]), float(hi[1]), K.fy, K.cy, H)
+    return v0, max(v0, v1), u0, max(u0, u1)
 
 
 def scene_cloud_without_support(points_cam: np.ndarray, T_world_camera: np.ndarray | None,
@@ -301,13 +353,13 @@ class Pipeline:
         support = None
         if sensor_like or (cfg.estimate_support and observation.T_world_camera is None):
             # every 3rd pixel of every 3rd row: the plane needs a few thousand points, not all
-            grid = np.zeros(observation.depth_m.shape, bool)
-            grid[::3, ::3] = True
-            support = estimate_support(observation.points_cam(grid))
+            support = estimate_support(_grid_points(observation.depth_m, observation.intrinsics, 3))
         noise = support.residual_std_m if support is not None else None
         keep = grounding.part_mask if grounding is not None and cfg.keep_part_pixels else None
         roi = _target_roi(observation, grounding) if cfg.cloud != "scene" else None
-        depth, dropped = clean_depth(observation.depth_m, self._cleaning, noise, keep=keep, roi=roi)
+        # the decision is made once here: the cleaning need not look at the holes again
+        depth, dropped = clean_depth(observation.depth_m, replace(self._cleaning, enabled=sensor_like), noise,
+                                     keep=keep, roi=roi)
         filled = np.zeros(depth.shape, bool)
         if sensor_like and cfg.depth_smoothing_px > 1:
             depth = smooth_depth(depth, cfg.depth_smoothing_px, noise, roi)
@@ -315,6 +367,23 @@ class Pipeline:
             # a sensor loses thin / dark parts (a stem, a black grip): fill them from around the part
             depth, filled = complete_mask_depth(depth, grounding.part_mask, grounding.object_mask)
         return depth, dropped, filled, support
+
+    def _scene_window(self, target_mask: np.ndarray, depth: np.ndarray, K, T_support: np.ndarray | None
+                      ) -> tuple[tuple[int, int, int, int], np.ndarray, np.ndarray] | None:
+        """The points that can matter to the generator: those in the target's box (the object's
+        and the part's points) grown by the generator's ``scene_margin_m`` (its own crop of the
+        scene around the target) plus 2 cm, as (the pixel window the box projects onto, the box's
+        low and high corners, camera frame); None (the whole image) for the object-agnostic
+        cloud, for a generator that declares no margin, or without an up direction (a generator may
+        then look for the table in the whole scene)."""
+        margin = getattr(self.generator, "scene_margin_m", None)
+        if self.config.cloud == "scene" or margin is None or T_support is None or not target_mask.any():
+            return None
+        mw = _mask_window(target_mask)
+        pts = _points(_xyz_planes(depth, K, mw), target_mask[mw[0]:mw[1], mw[2]:mw[3]])
+        grow = float(margin) + 0.02
+        lo, hi = pts.min(axis=0) - grow, pts.max(axis=0) + grow
+        return _box_window(lo, hi, K, depth.shape), lo, hi
 
     def plan(self, observation: Observation, instruction: str, candidates: Sequence[str] | None = None,
              grounding_context: dict[str, Any] | None = None, reasoner=None, grounder=None,
@@ -345,25 +414,37 @@ class Pipeline:
             timings["ground"] = (time.perf_counter() - t0) * 1e3
         t0 = time.perf_counter()
         depth, dropped, filled, support = self._sensor_depth(observation, grounding)
-        cloud_obs = Observation(observation.rgb, depth, observation.intrinsics, observation.T_world_camera)
+        cloud_obs = copy.copy(observation)  # validated above; only the (float32) depth differs
+        cloud_obs.depth_m = depth
         valid = cloud_obs.valid_depth
-        xyz = _xyz_image(depth, observation.intrinsics)  # back-projected once, indexed by every mask
-        scene_pts = xyz[valid]
-        snap = 0
-        if grounding is not None:
-            snap = cfg.mask_snap_px
-            if snap is None:  # 6 px at 1280 px wide, in proportion for other sizes; none for exact masks
-                snap = 0 if cfg.grounder == "oracle" else int(round(6 * observation.intrinsics.width / 1280))
-            obj_mask = snap_mask(grounding.object_mask, depth, snap) & valid
-            part_mask = snap_mask(grounding.part_mask, depth, snap, within=obj_mask | grounding.part_mask) & valid
-            object_pts = xyz[obj_mask] if obj_mask.any() else np.zeros((0, 3))
-            part_pts = xyz[part_mask] if part_mask.any() else np.zeros((0, 3))
-        else:
-            object_pts = part_pts = None
+        K = observation.intrinsics
         T_support = observation.T_world_camera
         support_source = "camera_pose" if T_support is not None else "none"
         if T_support is None and cfg.estimate_support and support is not None:
             T_support, support_source = support.T_support_camera(), "plane_fit"
+        snap = 0
+        window = None  # the pixels back-projected: the whole image, or the scene the generator uses
+        if grounding is not None:
+            snap = cfg.mask_snap_px
+            if snap is None:  # 6 px at 1280 px wide, in proportion for other sizes; none for exact masks
+                snap = 0 if cfg.grounder == "oracle" else int(round(6 * K.width / 1280))
+            obj_mask = snap_mask(grounding.object_mask, depth, snap) & valid
+            part_mask = snap_mask(grounding.part_mask, depth, snap, within=obj_mask | grounding.part_mask) & valid
+            window = self._scene_window(obj_mask | part_mask, depth, K, T_support)
+        win = window[0] if window is not None else (0, depth.shape[0], 0, depth.shape[1])
+        planes = _xyz_planes(depth, K, win)  # back-projected once, indexed by every mask
+        sub = (slice(win[0], win[1]), slice(win[2], win[3]))
+        in_scene = valid[sub]
+        if window is not None:  # only the points inside the box the generator crops to
+            lo, hi = window[1], window[2]
+            for c, a in enumerate(planes):
+                in_scene = in_scene & (a >= lo[c]) & (a <= hi[c])
+        scene_pts = _points(planes, in_scene)
+        if grounding is not None:
+            object_pts = _points(planes, obj_mask[sub])
+            part_pts = _points(planes, part_mask[sub])
+        else:
+            object_pts = part_pts = None
         if cfg.cloud == "scene" or grounding is None:
             target_pts = scene_cloud_without_support(scene_pts, observation.T_world_camera, cfg.workspace_world,
                                                      cfg.remove_support_plane)
@@ -384,8 +465,8 @@ class Pipeline:
             return _result(Grasps.empty(), "no_object", "the target cloud is empty (the mask covers no valid depth)")
         context = GraspContext(points_cam=target_pts, scene_points_cam=scene_pts,
                                T_world_camera=T_support, object_points_cam=object_pts,
-                               extra={"part_points_cam": part_pts, "instruction": instruction,
-                                      **(extra or {})})
+                               part_points_cam=part_pts,
+                               extra={"instruction": instruction, **(extra or {})})
         t0 = time.perf_counter()
         grasps = self.generator.propose(context)
         timings["grasp"] = (time.perf_counter() - t0) * 1e3
