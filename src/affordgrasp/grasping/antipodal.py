@@ -40,7 +40,13 @@ from scipy.spatial import cKDTree
 from ..errors import ConfigError, InputError
 from ..types import GRIPPER_DEPTH_M, GRIPPER_MAX_WIDTH_M, Grasps
 from .base import REACH_DEFERRED, GraspContext, reachability
-from .collision import PANDA_HAND, evaluate_candidates, lowest_point_z, palm_and_sweep_collision
+from .collision import (
+    PANDA_HAND,
+    enclosure_fraction,
+    evaluate_candidates,
+    lowest_point_z,
+    palm_and_sweep_collision,
+)
 from .normals import as_cloud, estimate_normals, voxel_downsample
 
 #: Fewer target points than this give an empty result (not an error).
@@ -66,12 +72,18 @@ class AntipodalConfig:
     side_azimuths: horizontal approach directions tried at each seed (0 = none).
     side_depth_m: fingertip centre this far inside the surface (along -normal) for side approaches.
     side_elevations_deg: downward tilts of the side approaches (0 = horizontal).
+    side_probe_azimuths: with a reachability callback, the side approaches are those of this many
+        evenly spaced directions whose probe grasp is reachable (see :func:`side_directions`; 0 = always
+        ``side_azimuths`` all round). side_probe_elevation_deg: the probes' downward tilt (degrees).
     side_trigger: part-axis frames, then side approaches, are tried only when fewer grasps than this
         survive the sources before them.
     axis_samples: part-axis frames (for parts seen from one side, such as a handle lying on the
         table): stations along the part's long axis (principal axis of its points in the
         horizontal plane), fingers closing across it, centred on the part's cross-section.
     axis_depths_m: fingertip centre this far below the top of the part at each station (metres).
+    upright_stations / upright_min_ratio / upright_max_width_m: side frames centred on the axis of an
+        upright thin part (see :func:`upright_axis_frames`), tried with the side approaches: heights
+        along it, least height / width ratio, widest horizontal extent (metres).
     axis_tilts_deg: approach tilts about the long axis (0 = straight down), degrees.
     axis_pitch_deg: extra approach tilts about the closing axis (untilted about the long axis), degrees.
     normal_k: neighbours for the PCA normals.
@@ -90,12 +102,27 @@ class AntipodalConfig:
         camera ray, so that a finger or the palm does not land on the hidden back of a neighbour
         (0 = only what the camera sees is an obstacle).
     occlusion_fill_step_m: spacing of the filled points along the ray.
+    collision_min_points: a finger, the palm or the approach sweep collides when at least this many
+        obstacle points lie in it.
+    noisy_collision_min_points: the same on noisy depth (the table band wider than its least value):
+        a depth camera's stray points (noise spikes of the table above its band, mixed pixels) are
+        single points, while a real obstacle fills a finger box with many at the scene voxel.
     max_grasps: grasps returned (best first).
     max_stage2: batch size of the palm and approach-sweep check (best preliminary score first).
     min_survivors: batches stop once this many candidates passed every check.
     ik_checks: when ``context.extra["reachable"](T_camera_grasp) -> bool`` is given (a robot's IK),
         the best grasps up to this many are checked and only the reachable ones are returned.
     nms_dist_m / nms_angle_deg: non-maximum suppression radius (centre) and angle (approach).
+    enclosure_part_max_m: a part whose points lie below this height above the table (90th percentile)
+        lies on the table, and the fingers are expected to reach down around it: candidates on it are
+        judged by the share of its cross-section they enclose (see :func:`collision.enclosure_fraction`;
+        the part's points above the table's least band, ``enclosure_beyond_m`` past the fingertips).
+        Taller parts (a standing box, a mug's handle) are not judged so. 0 turns the test off.
+    enclosure_floor / enclosure_full: a candidate enclosing ``enclosure_floor`` or less of such a part
+        is rejected (its fingertips stop on the top of the part - on the noisy top surface of a depth
+        camera: 0.1-0.55, the noise above the part counting as enclosed - and it slips); above, the
+        score is multiplied by a factor rising linearly to 1 at ``enclosure_full`` (fingertips down
+        to the table: 0.9-1).
     seed: RNG seed (deterministic sampling).
     """
 
@@ -117,7 +144,9 @@ class AntipodalConfig:
     region_depths_m: tuple = (0.01, 0.025)
     side_azimuths: int = 12
     side_depth_m: float = 0.006
-    side_elevations_deg: tuple = (5.0, 12.0, 18.0)
+    side_elevations_deg: tuple = (5.0, 12.0, 18.0, 30.0, 45.0)
+    side_probe_azimuths: int = 24
+    side_probe_elevation_deg: float = 30.0
     side_trigger: int = 8
     normal_k: int = 12
     min_support: int = 3
@@ -137,9 +166,17 @@ class AntipodalConfig:
     axis_depths_m: tuple = (0.01, 0.02)
     axis_tilts_deg: tuple = (0.0, 20.0, -20.0, 40.0, -40.0)
     axis_pitch_deg: tuple = (20.0, -20.0)
+    upright_stations: int = 5
+    upright_min_ratio: float = 2.0
+    upright_max_width_m: float = 0.03
     occlusion_fill_m: float = 0.0
     occlusion_fill_step_m: float = 0.005
     collision_min_points: int = 1
+    noisy_collision_min_points: int = 3
+    enclosure_part_max_m: float = 0.04
+    enclosure_beyond_m: float = 0.02
+    enclosure_floor: float = 0.6
+    enclosure_full: float = 0.9
     seed: int = 0
 
     def __post_init__(self) -> None:
@@ -148,6 +185,10 @@ class AntipodalConfig:
         if not (0 < self.min_width_m < self.max_width_m <= GRIPPER_MAX_WIDTH_M):
             raise ConfigError("antipodal: need 0 < min_width_m < max_width_m <= "
                               f"{GRIPPER_MAX_WIDTH_M} (got {self.min_width_m}, {self.max_width_m})")
+        if not (0 <= self.enclosure_floor < self.enclosure_full <= 1 and self.enclosure_beyond_m > 0
+                and self.enclosure_part_max_m >= 0):
+            raise ConfigError("antipodal: need 0 <= enclosure_floor < enclosure_full <= 1, enclosure_beyond_m > 0 "
+                              "and enclosure_part_max_m >= 0")
         if not (self.occlusion_fill_m >= 0 and self.occlusion_fill_step_m > 0):
             raise ConfigError("antipodal: need occlusion_fill_m >= 0 and occlusion_fill_step_m > 0")
         for name in ("num_seeds", "max_grasps", "normal_k", "max_target_points", "max_scene_points"):
@@ -185,8 +226,12 @@ def gravity_in_camera(T_world_camera: np.ndarray | None) -> np.ndarray:
 
 
 def estimate_table_height(scene_pts_cam: np.ndarray, T_world_camera: np.ndarray | None,
-                          bin_m: float = 0.004) -> float | None:
-    """Height (world z, metres) of the dominant horizontal plane of the scene, or None."""
+                          bin_m: float = 0.004, refine_m: float = 0.012) -> float | None:
+    """Height (world z, metres) of the dominant horizontal plane of the scene, or None.
+
+    The fullest ``bin_m`` height bin holds the plane; its height is then the median of the points
+    within ``refine_m`` of it, twice (on a noisy depth camera - 7 mm of noise at 0.8 m - the fullest
+    bin alone lands anywhere within 2-3 mm of the table; on exact depth the median is the plane's)."""
     if T_world_camera is None or len(scene_pts_cam) < 50:
         return None
     T = np.asarray(T_world_camera, dtype=float)
@@ -201,7 +246,12 @@ def estimate_table_height(scene_pts_cam: np.ndarray, T_world_camera: np.ndarray 
     # only trust a plane that holds a fair share of the points
     if sel.sum() < 0.15 * len(zw):
         return None
-    return float(np.median(zw[sel]))
+    z = float(np.median(zw[sel]))
+    for _ in range(2):
+        near = zw[np.abs(zw - z) < refine_m]
+        if len(near):
+            z = float(np.median(near))
+    return z
 
 
 def axis_frames(tgt: np.ndarray, g: np.ndarray, cfg: AntipodalConfig,
@@ -255,6 +305,102 @@ def axis_frames(tgt: np.ndarray, g: np.ndarray, cfg: AntipodalConfig,
     R_out = np.broadcast_to(R_var[None, :, None], (n_s, n_v, n_d, 3, 3)).reshape(-1, 3, 3).copy()
     c_out = np.broadcast_to((bases[:, None, :] - depths[:, None] * up[None, :])[:, None], (n_s, n_v, n_d, 3))
     return R_out, c_out.reshape(-1, 3).copy()
+
+
+def upright_axis_frames(tgt: np.ndarray, g: np.ndarray, cfg: AntipodalConfig,
+                        dirs: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Side frames centred on the axis of an upright thin part (a wine glass's stem): (K, 3, 3)
+    rotations and (K, 3) fingertip centres (camera frame), or empty arrays for other parts.
+
+    A part counts as upright and thin when its height (10th-90th percentile along ``-g``) is at
+    least ``upright_min_ratio`` times its horizontal extent (10th-90th percentile along its widest
+    horizontal direction) and that extent is under ``upright_max_width_m``. A camera sees only its
+    front, noisily on a thin part: the axis is put behind the points' horizontal median by half the
+    part's extent across the line of sight. At ``upright_stations`` heights along it, the approaches
+    are those of the side frames (the horizontal directions ``dirs`` (K, 3) x ``side_elevations_deg``),
+    fingers closing horizontally, the fingertip centre on the axis.
+    """
+    empty = np.zeros((0, 3, 3)), np.zeros((0, 3))
+    if cfg.upright_stations <= 0 or len(dirs) == 0 or len(tgt) < MIN_POINTS:
+        return empty
+    up = -g
+    h = tgt @ up
+    flat = tgt - np.outer(h, up)
+    h_lo, h_hi = np.percentile(h, [10, 90])
+    centred = flat - np.median(flat, axis=0)
+    _, _, vt = np.linalg.svd(centred, full_matrices=False)
+    wide = _unit(vt[0] - up * (vt[0] @ up))
+    w_lo, w_hi = np.percentile(centred @ wide, [10, 90])
+    extent = float(w_hi - w_lo)
+    if extent > cfg.upright_max_width_m or (h_hi - h_lo) < cfg.upright_min_ratio * max(extent, 1e-3):
+        return empty
+    view = np.median(flat, axis=0)  # horizontal line of sight from the camera (the origin)
+    view = _unit(view - up * (view @ up))
+    across = np.cross(up, view)
+    a_lo, a_hi = np.percentile(centred @ across, [10, 90])
+    axis_xy = np.median(flat, axis=0) + view * float(np.clip(0.5 * (a_hi - a_lo), 0.002, 0.015))
+    stations = np.linspace(h_lo, h_hi, cfg.upright_stations)
+    centres = axis_xy[None, :] + stations[:, None] * up[None, :]
+    R_out, c_out = [], []
+    for horiz in dirs:
+        xdir = np.cross(g, horiz)
+        for elev in cfg.side_elevations_deg:
+            e = np.deg2rad(elev)
+            zdir = np.cos(e) * horiz + np.sin(e) * g
+            R_out.append(_frames(np.tile(zdir, (len(centres), 1)), np.tile(xdir, (len(centres), 1))))
+            c_out.append(centres)
+    return np.concatenate(R_out), np.concatenate(c_out)
+
+
+def side_directions(reach, cfg: AntipodalConfig, g: np.ndarray, ref: np.ndarray,
+                    centre: np.ndarray) -> np.ndarray:
+    """(K, 3) horizontal approach directions of the side frames (camera frame, perpendicular to ``g``).
+
+    Without a reachability callback ``reach`` (pose -> bool): ``side_azimuths`` evenly spaced ones,
+    starting at ``ref``. With it, the ``side_probe_azimuths`` evenly spaced directions of which a
+    probe grasp (fingertip centre at ``centre``, tilted down by ``side_probe_elevation_deg``, fingers
+    closing horizontally) is reachable: the approaches come from the arm's reachable cone, sampled more
+    finely there, instead of being sampled all round and filtered afterwards (all round when no probe
+    is reachable)."""
+    ref2 = np.cross(g, ref)
+
+    def ring(n: int) -> np.ndarray:
+        ang = 2 * np.pi * np.arange(n) / n
+        return np.cos(ang)[:, None] * ref[None, :] + np.sin(ang)[:, None] * ref2[None, :]
+
+    default = ring(cfg.side_azimuths) if cfg.side_azimuths > 0 else np.zeros((0, 3))
+    if reach is None or cfg.side_probe_azimuths <= 0 or len(default) == 0:
+        return default
+    e = np.deg2rad(cfg.side_probe_elevation_deg)
+    probes = ring(cfg.side_probe_azimuths)
+    z = np.cos(e) * probes + np.sin(e) * g[None, :]
+    R = _frames(z, np.cross(g[None, :], probes))
+    ok = []
+    for k in range(len(probes)):
+        T = np.eye(4)
+        T[:3, :3] = R[k]
+        T[:3, 3] = centre - GRIPPER_DEPTH_M * z[k]
+        ok.append(bool(reach(T)))
+    return probes[np.asarray(ok)] if any(ok) else default
+
+
+def side_frames(p: np.ndarray, n_p: np.ndarray, g: np.ndarray, dirs: np.ndarray,
+                cfg: AntipodalConfig) -> tuple[np.ndarray, np.ndarray]:
+    """Side frames at the seeds ``p`` (normals ``n_p``): for each horizontal direction of ``dirs``
+    and each of ``side_elevations_deg``, fingers closing horizontally, the fingertip centre
+    ``side_depth_m`` inside the surface. (K, 3, 3) rotations, (K, 3) centres."""
+    R_out, c_out = [], []
+    centre_side = p - cfg.side_depth_m * n_p
+    for horiz_dir in dirs:
+        xdir = np.cross(g, horiz_dir)
+        for elev in cfg.side_elevations_deg:
+            e = np.deg2rad(elev)
+            zdir = np.cos(e) * horiz_dir + np.sin(e) * g
+            R_out.append(_frames(np.tile(zdir, (len(p), 1)), np.tile(xdir, (len(p), 1))))
+            c_out.append(centre_side)
+    if not R_out:
+        return np.zeros((0, 3, 3)), np.zeros((0, 3))
+    return np.concatenate(R_out), np.concatenate(c_out)
 
 
 def table_band(heights_m: np.ndarray, least_m: float, most_m: float) -> float:
@@ -351,6 +497,7 @@ class AntipodalGenerator:
         hi = tgt.max(axis=0) + cfg.scene_crop_m
         scene = scene[np.all((scene >= lo) & (scene <= hi), axis=1)]
         noisy, low_target = False, np.zeros((0, 3))
+        encl_pts = None  # the points of a part lying on the table (see enclosure_part_max_m)
         table_z = context.extra.get("table_z_world") if isinstance(context.extra, dict) else None
         if table_z is None:
             table_z = estimate_table_height(scene, context.T_world_camera)
@@ -367,6 +514,9 @@ class AntipodalGenerator:
             noisy = band > cfg.table_band_m + 1e-9
             cut = band if not noisy else max(cfg.table_band_m, min(band, 0.5 * float(np.percentile(h_t, 90))))
             on_part = h_t > cut
+            above = h_t > cfg.table_band_m
+            if above.sum() >= MIN_POINTS and float(np.percentile(h_t[above], 90)) < cfg.enclosure_part_max_m:
+                encl_pts = tgt[above]
             if on_part.sum() >= 4:
                 tgt = tgt[on_part]
             if noisy:
@@ -464,30 +614,21 @@ class AntipodalGenerator:
                     R_list.append(Rk)
                     c_list.append(pp + dep * zz)
                     src_list.append(np.ones(len(pp), int))
-        # horizontal approaches from several azimuths, closing horizontal (parts under overhangs: stems);
-        # built only when they are tried (few grasps from the sources above)
-        has_side = cfg.side_azimuths > 0 and len(cfg.side_elevations_deg) > 0
-
-        def side_frames() -> tuple[np.ndarray, np.ndarray]:
-            ref2 = np.cross(g, ref)
-            centre_side = p - cfg.side_depth_m * n_p
-            side_R, side_c = [], []
-            for k in range(cfg.side_azimuths):
-                ang = 2 * np.pi * k / cfg.side_azimuths
-                horiz_dir = np.cos(ang) * ref + np.sin(ang) * ref2
-                xdir = np.cross(g, horiz_dir)
-                for elev in cfg.side_elevations_deg:
-                    e = np.deg2rad(elev)
-                    zdir = np.cos(e) * horiz_dir + np.sin(e) * g
-                    side_R.append(_frames(np.tile(zdir, (n_seeds, 1)), np.tile(xdir, (n_seeds, 1))))
-                    side_c.append(centre_side)
-            return np.concatenate(side_R), np.concatenate(side_c)
-
-        if not R_list and not has_side:
+        if not R_list and cfg.side_azimuths <= 0:
             return self._empty("no candidate frames", t0)
+
+        def side_candidates() -> tuple[np.ndarray, np.ndarray]:
+            # horizontal approaches (parts under overhangs: stems), from the arm's reachable directions
+            dirs = side_directions(reachability(context), cfg, g, ref, tgt.mean(axis=0))
+            R_s, c_s = side_frames(p, n_p, g, dirs, cfg)
+            R_u, c_u = upright_axis_frames(tgt, g, cfg, dirs)
+            return np.concatenate([R_s, R_u]), np.concatenate([c_s, c_u])
+
         T_wc = None if context.T_world_camera is None else np.asarray(context.T_world_camera, dtype=float)
         use_table = table_z is not None and T_wc is not None
         palm_cloud = voxel_downsample(scn, cfg.palm_voxel_m)
+        encl_tree = cKDTree(encl_pts) if encl_pts is not None else None
+        min_hits = max(cfg.collision_min_points, cfg.noisy_collision_min_points) if noisy else cfg.collision_min_points
 
         def evaluate(R: np.ndarray, centres: np.ndarray):
             """Stage 1 (closing region, fingers, table) and stage 2 (palm, approach sweep) -> (valid, ev, centres)."""
@@ -499,7 +640,7 @@ class AntipodalGenerator:
                 fix = (deficit > 0) & (deficit < cfg.max_raise_m)
                 centres[fix] -= deficit[fix][:, None] * g[None, :]
             ev = evaluate_candidates(R, centres, scn, scn_is_target, PANDA_HAND, cfg.open_margin_m,
-                                     cfg.min_width_m, tree=s_tree, min_hits=cfg.collision_min_points)
+                                     cfg.min_width_m, tree=s_tree, min_hits=min_hits)
             valid = ev["valid"] & (ev["width_m"] <= cfg.max_width_m) & (ev["support"] >= cfg.min_support)
             if cfg.contacts_on_target:
                 on_t = np.zeros(len(valid), bool)
@@ -512,6 +653,14 @@ class AntipodalGenerator:
                 # world z of a camera-frame point p is (-g) . p + T[2, 3]
                 low = lowest_point_z(R, fixed, ev["open_m"], -g) + T_wc[2, 3]
                 valid &= low > table_z + cfg.table_clearance_m
+            ev["enclosure"] = np.ones(len(valid))
+            if valid.any() and encl_tree is not None:
+                k = np.flatnonzero(valid)
+                ev["enclosure"][k] = enclosure_fraction(R[k], fixed[k], ev["open_m"][k], encl_pts, PANDA_HAND,
+                                                        cfg.enclosure_beyond_m, tree=encl_tree)
+                short = valid & (ev["enclosure"] <= cfg.enclosure_floor)
+                valid &= ~short
+                ev["reason"][short] = 5
             if valid.any():
                 pre = ev["support"] * 0.02 + np.clip(R[:, :, 2] @ g, 0, 1)
                 cand_idx = np.flatnonzero(valid)
@@ -522,7 +671,7 @@ class AntipodalGenerator:
                 for a in range(0, len(cand_idx), cfg.max_stage2):
                     batch = cand_idx[a:a + cfg.max_stage2]
                     hit = palm_and_sweep_collision(R[batch], fixed[batch], ev["open_m"][batch], palm_cloud,
-                                                   PANDA_HAND, min_hits=cfg.collision_min_points)
+                                                   PANDA_HAND, min_hits=min_hits)
                     valid[batch[~hit]] = True
                     ev["reason"][batch[hit]] = 4
                     survivors += int((~hit).sum())
@@ -541,11 +690,12 @@ class AntipodalGenerator:
             if len(R3):
                 parts.append((R3, *evaluate(R3, c3), np.full(len(R3), 3)))
                 out = self._finish(parts, context, cfg, scn, s_tree, obj, g, cos_cone, n_pairs, table_z, t0)
-        if has_side and len(out) < cfg.side_trigger:
+        if cfg.side_azimuths > 0 and len(out) < cfg.side_trigger:
             # few (reachable) grasps from above: add side approaches and rank everything again
-            R2, c2 = side_frames()
-            parts.append((R2, *evaluate(R2, c2), np.full(len(R2), 2)))
-            out = self._finish(parts, context, cfg, scn, s_tree, obj, g, cos_cone, n_pairs, table_z, t0)
+            R2, c2 = side_candidates()
+            if len(R2):
+                parts.append((R2, *evaluate(R2, c2), np.full(len(R2), 2)))
+                out = self._finish(parts, context, cfg, scn, s_tree, obj, g, cos_cone, n_pairs, table_z, t0)
         return out
 
     # ------------------------------------------------------------------
@@ -562,7 +712,8 @@ class AntipodalGenerator:
         counts = {"candidates": int(n_cand), "antipodal_pairs": int(n_pairs),
                   "valid": int(valid.sum()),
                   "rejected": {name: int((ev["reason"] == code).sum()) for code, name in
-                               ((1, "empty_region"), (2, "width"), (3, "no_target"), (4, "collision"))}}
+                               ((1, "empty_region"), (2, "width"), (3, "no_target"), (4, "collision"),
+                                (5, "short_of_part"))}}
         if not valid.any():
             g_empty = self._empty("no collision-free antipodal grasp on the target", t0)
             g_empty.info.update(counts)
@@ -598,7 +749,10 @@ class AntipodalGenerator:
             perp_h = perp - g[None, :] * (perp @ g)[:, None]
             s_torque = 1.0 - np.clip(np.linalg.norm(perp_h, axis=1) / cfg.torque_scale_m, 0, 1)
             score = 0.85 * score + 0.15 * s_torque
-        score = np.clip(score, 0, 1)
+        # fingertips stopping short of the part (on the noisy top of a thin part lying on the table)
+        s_encl = np.clip((ev["enclosure"][idx] - cfg.enclosure_floor) / (cfg.enclosure_full - cfg.enclosure_floor),
+                         0, 1)
+        score = np.clip(score * s_encl, 0, 1)
 
         keep = self._nms(cen, z, score, cfg.nms_dist_m, np.cos(np.deg2rad(cfg.nms_angle_deg)), cfg.max_grasps)
         R, cen, width, score = R[keep], cen[keep], width[keep], score[keep]
