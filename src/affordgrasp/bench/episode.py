@@ -58,7 +58,13 @@ def _pipeline(method: str, backends: dict[str, str], options: dict[str, Any]) ->
 def run_episode(spec) -> dict[str, Any]:
     """Run one episode described by an EpisodeSpec-like object (attributes method, setting, object,
     seed, backends, options, sensor). Returns the JSON-serialisable episode record; the camera's
-    depth goes through the spec's sensor profile (``clean`` when it names none)."""
+    depth goes through the spec's sensor profile (``clean`` when it names none). A spec with
+    ``max_actions`` > 1 runs the multi-action episode (:mod:`affordgrasp.bench.multi`)."""
+    max_actions = int(getattr(spec, "max_actions", 1) or 1)
+    if max_actions > 1:
+        from .multi import run_multi_episode
+
+        return run_multi_episode(spec, max_actions)
     from ..sim.execution import execute_grasp, make_reachable
     from ..sim.scenes import make_scene
     from ..sim.world import WorldConfig

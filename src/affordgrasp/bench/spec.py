@@ -99,6 +99,9 @@ class EpisodeSpec:
         sensor: simulated depth-sensor profile (``clean`` or ``realsense``, see
             :mod:`affordgrasp.sim.sensor`); default ``clean``, what specs without one were run with
             (the ``bench`` command's default is ``realsense``).
+        max_actions: physical actions allowed (docs/PROTOCOL.md section 10); 1 (the default) is the
+            paper's one-shot protocol, and a spec with 1 has no ``max_actions`` in its dict (the
+            same dict, and so the same record, as before the multi-action episode existed).
     """
 
     method: str
@@ -108,6 +111,7 @@ class EpisodeSpec:
     backends: dict[str, str] = field(default_factory=lambda: dict(DEFAULT_BACKENDS))
     options: dict[str, Any] = field(default_factory=dict)
     sensor: str = LEGACY_SENSOR
+    max_actions: int = 1
 
     def __post_init__(self):
         _check_name("method", self.method)
@@ -125,6 +129,8 @@ class EpisodeSpec:
         from ..sim.sensor import sensor_profile
 
         sensor_profile(self.sensor)  # InputError listing the choices
+        if isinstance(self.max_actions, bool) or not isinstance(self.max_actions, int) or self.max_actions < 1:
+            raise InputError(f"episode max_actions must be an integer >= 1, got {self.max_actions!r}")
 
     def key(self) -> str:
         """Stable identifier ``method|setting|object|seed`` (what ``--resume`` matches on)."""
@@ -134,6 +140,8 @@ class EpisodeSpec:
         """Plain JSON-ready dict (inverse of :meth:`from_dict`)."""
         d = asdict(self)
         d["backends"] = dict(sorted(d["backends"].items()))
+        if d["max_actions"] == 1:  # the one-shot protocol: the dict as it always was
+            del d["max_actions"]
         return d
 
     @classmethod
@@ -146,7 +154,7 @@ class EpisodeSpec:
         return cls(
             method=d["method"], setting=d["setting"], object=d["object"], seed=d["seed"],
             backends=dict(d.get("backends") or DEFAULT_BACKENDS), options=dict(d.get("options") or {}),
-            sensor=d.get("sensor") or LEGACY_SENSOR,
+            sensor=d.get("sensor") or LEGACY_SENSOR, max_actions=d.get("max_actions", 1),
         )
 
 
@@ -167,6 +175,9 @@ def spec_conflict(recorded: Any, spec: EpisodeSpec) -> str | None:
     if rec.get("sensor") != want["sensor"]:
         return (f"was run with sensor {rec.get('sensor')!r}, this run asks for {want['sensor']!r} "
                 f"(pass --sensor {rec.get('sensor')} to resume it)")
+    if rec.get("max_actions", 1) != want.get("max_actions", 1):
+        return (f"was run with max_actions {rec.get('max_actions', 1)}, this run asks for "
+                f"{want.get('max_actions', 1)} (pass --max-actions {rec.get('max_actions', 1)} to resume it)")
     return f"was run with other backends or options ({rec.get('backends')}, options {rec.get('options')})"
 
 
@@ -200,8 +211,10 @@ def protocol_specs(
     backends: Mapping[str, str] | None = None,
     options: Mapping[str, Any] | None = None,
     sensor: str = LEGACY_SENSOR,
+    max_actions: int = 1,
 ) -> list[EpisodeSpec]:
-    """The full benchmark grid: every method x setting x object x seed, all with ``sensor``.
+    """The full benchmark grid: every method x setting x object x seed, all with ``sensor`` and
+    ``max_actions`` (1: the one-shot protocol).
 
     Seeds are ``seed_offset .. seed_offset + runs - 1``, the same for every method and
     object, so that methods are compared on the same scenes. ``backends`` is merged over
@@ -219,7 +232,7 @@ def protocol_specs(
     opts = dict(options or {})
     return [
         EpisodeSpec(method=m, setting=s, object=o, seed=seed, backends=dict(merged), options=dict(opts),
-                    sensor=sensor)
+                    sensor=sensor, max_actions=max_actions)
         for s in settings
         for o in objects
         for seed in range(seed_offset, seed_offset + runs)

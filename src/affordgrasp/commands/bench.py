@@ -35,6 +35,10 @@ def add_arguments(p) -> None:
     p.add_argument("--selector", default=None, choices=registry.names("selector"),
                    help="override every method's own selector (default: each method's rule)")
     add_sensor_argument(p, default="realsense")
+    p.add_argument("--max-actions", type=int, default=1, metavar="K",
+                   help="physical actions per episode (default 1: the paper's one-shot protocol); with K > 1 "
+                        "a blocking neighbour is moved aside and a failed grasp retried, and the report "
+                        "gives GSR@1 and GSR@K")
     p.add_argument("--workers", type=int, default=1, help="episodes in parallel (processes or Ray tasks)")
     p.add_argument("--executor", default="local", choices=["local", "ray"],
                    help="local process pool, or Ray tasks (extra [ray])")
@@ -61,21 +65,26 @@ def run(args) -> int:
         raise InputError("--workers must be at least 1")
     if not args.episode_timeout >= 0:  # also refuses NaN
         raise InputError("--episode-timeout must be >= 0 seconds (0 = no limit)")
+    if isinstance(args.max_actions, bool) or args.max_actions < 1:
+        raise InputError("--max-actions must be at least 1")
     if args.quick:
         specs = quick_specs(backends, sensor=sensor)
     else:
         objects = [canonical_category(o) for o in split_list(args.objects) or []]
         specs = protocol_specs(split_list(args.methods), objects, split_list(args.settings), args.runs,
-                               args.seed_offset, backends, sensor=sensor)
+                               args.seed_offset, backends, sensor=sensor, max_actions=args.max_actions)
     t0 = time.perf_counter()
     argv = sys.argv[1:]
     command = "affordgrasp " + " ".join(argv) if argv[:1] == ["bench"] else "affordgrasp bench (called from Python)"
     meta = {"command": command, "workers": args.workers, "executor": args.executor, "sensor": sensor}
+    if args.max_actions > 1:
+        meta["max_actions"] = args.max_actions
     summary = run_benchmark(specs, args.out, workers=args.workers, executor=args.executor, resume=args.resume,
                             ray_address=args.ray_address, progress=not args.no_progress, meta=meta,
                             episode_timeout_s=args.episode_timeout or None)
     wall = time.perf_counter() - t0
-    print(f"{len(specs)} episodes (sensor {sensor}) in {wall:.0f} s -> {args.out}/report.md, summary.json, "
+    k = f", up to {args.max_actions} actions each" if args.max_actions > 1 else ""
+    print(f"{len(specs)} episodes (sensor {sensor}{k}) in {wall:.0f} s -> {args.out}/report.md, summary.json, "
           "gsr.png, episodes.jsonl")
     for m, by_setting in (summary.get("results") or {}).items():
         for setting, res in by_setting.items():

@@ -1,0 +1,625 @@
+"""Multi-action episodes (``--max-actions K``, docs/PROTOCOL.md section 10): clear the way, retry.
+
+The one-shot protocol plans one grasp and stops. With ``K > 1`` physical actions:
+
+- when the target's part has no feasible grasp (plan failure ``no_grasp`` / ``no_part``: nothing
+  proposed, nothing collision-free, nothing reachable), the neighbour that blocks it most is chosen
+  (:func:`choose_blocker`), grasped with the same pipeline as a whole object (no part constraint)
+  and put down clear of the workspace (:func:`~affordgrasp.sim.actions.place_aside`); then the
+  camera is rendered again and the target planned again;
+- after a failed grasp of the target (slip, wrong part, wrong object, collision, unreachable), the
+  robot puts down what it holds, re-observes and plans again with every failed grasp excluded
+  (candidates within ``exclude_dist_m`` of its fingertip centre and ``exclude_angle_deg`` of its
+  approach are not taken).
+
+Success = the target lifted by its task part (the one-shot judge, unchanged) within K actions. The
+first action is the one-shot episode's own (same render, same plan, same execution), so GSR@1 is
+the paper's protocol. No removal is started in the last action slot (it could not lead to success).
+
+Blocker choice: with the ``oracle`` grounder the neighbours are the renderer's instance masks (named
+as simulator ground truth); with any other grounder each label in view is grounded with that
+grounder and its object mask used (a grounder that cannot segment other objects gives no
+neighbours: removal needs an instance segmentation). For the nearest neighbours, the target is
+planned again with that neighbour's pixels taken out of the depth (its points no longer obstacles
+for the hand, nor for the arm's reachability check); the neighbour whose removal alone gives the
+most feasible grasps is chosen, ties (and the case where no single removal helps) broken by how many
+of its observed points lie within the hand's reach of the target's part.
+"""
+
+from __future__ import annotations
+
+import json
+import time
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+
+from ..errors import AffordGraspError, InputError
+from ..types import Affordance, Grasps, Grounding, Observation, transform_points
+
+
+@dataclass(frozen=True)
+class MultiConfig:
+    """Settings of the multi-action loop (metres, degrees).
+
+    exclude_dist_m / exclude_angle_deg: a candidate whose fingertip centre lies within
+    ``exclude_dist_m`` of a failed grasp's and whose approach is within ``exclude_angle_deg`` of its
+    approach is excluded. blocker_candidates: nearest neighbours whose removal is tried in the
+    planner. blocker_near_m: neighbours farther than this from the target object are not blockers.
+    reach_m: "within the hand's reach" of the part (the proxy count).
+    """
+
+    exclude_dist_m: float = 0.03
+    exclude_angle_deg: float = 30.0
+    blocker_candidates: int = 6
+    blocker_near_m: float = 0.15
+    reach_m: float = 0.09
+
+
+def check_max_actions(value: Any) -> int:
+    """``value`` as an action budget (an integer >= 1), else InputError."""
+    if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or int(value) < 1:
+        raise InputError(f"max actions must be an integer >= 1, got {value!r}")
+    return int(value)
+
+
+# --------------------------------------------------------------------------- exclusions
+def _tip(T: np.ndarray) -> np.ndarray:
+    from ..types import GRIPPER_DEPTH_M
+
+    return T[:3, 3] + GRIPPER_DEPTH_M * T[:3, 2] / np.linalg.norm(T[:3, 2])
+
+
+def near_excluded(T_world: np.ndarray, excluded: list[np.ndarray], cfg: MultiConfig = MultiConfig()) -> bool:
+    """True when the grasp ``T_world`` is within the exclusion radius and angle of a failed one."""
+    if not excluded:
+        return False
+    tip = _tip(T_world)
+    a = T_world[:3, 2] / np.linalg.norm(T_world[:3, 2])
+    cos_max = np.cos(np.deg2rad(cfg.exclude_angle_deg))
+    for E in excluded:
+        a_e = E[:3, 2] / np.linalg.norm(E[:3, 2])
+        if np.linalg.norm(_tip(E) - tip) < cfg.exclude_dist_m and float(a @ a_e) > cos_max:
+            return True
+    return False
+
+
+def excluding(reachable, T_world_camera: np.ndarray, excluded: list[np.ndarray], cfg: MultiConfig = MultiConfig()):
+    """The reachability callback with the excluded grasps answered False (``reachable`` itself when
+    nothing is excluded, so that a first plan is the one-shot plan)."""
+    if not excluded:
+        return reachable
+    T_wc = np.asarray(T_world_camera, float)
+
+    def reach(T_camera_grasp: np.ndarray) -> bool:
+        T_w = T_wc @ np.asarray(T_camera_grasp, float)
+        return (not near_excluded(T_w, excluded, cfg)) and reachable(T_camera_grasp)
+
+    return reach
+
+
+def drop_excluded(grasps: Grasps, T_world_camera: np.ndarray, excluded: list[np.ndarray],
+                  cfg: MultiConfig = MultiConfig()) -> Grasps:
+    """``grasps`` without the excluded ones (for selectors that do not ask the callback)."""
+    if not excluded or not len(grasps):
+        return grasps
+    T_wc = np.asarray(T_world_camera, float)
+    keep = [i for i in range(len(grasps)) if not near_excluded(T_wc @ grasps.poses[i], excluded, cfg)]
+    return grasps.index(np.asarray(keep, dtype=int)) if len(keep) < len(grasps) else grasps
+
+
+# --------------------------------------------------------------------------- whole-object plan
+class _FixedReasoner:
+    """Reasoner override for grasping a neighbour as a whole object (no part constraint)."""
+
+    name = "fixed"
+
+    def __init__(self, label: str):
+        self.label = label
+
+    def reason(self, instruction, rgb=None, candidates=None) -> Affordance:
+        return Affordance(task="clear the way to the target", object=self.label, part="whole object",
+                          affordance="move aside", reasoning=f"{self.label} blocks the target: move it aside")
+
+
+class _MaskGrounder:
+    """Grounder override: the neighbour's mask is both its object and its part."""
+
+    name = "neighbour mask"
+
+    def __init__(self, mask: np.ndarray, label: str):
+        self.mask = np.asarray(mask, bool)
+        self.label = label
+
+    def ground(self, observation, affordance, context=None) -> Grounding:
+        return Grounding(Grounding.box_from_mask(self.mask), self.mask, self.mask.copy(),
+                         {"object": 1.0, "part": 1.0}, self.label, "whole object")
+
+
+def plan_whole_object(pipe, obs: Observation, instruction: str, visible, label: str, mask: np.ndarray, extra):
+    """The pipeline's grasp of the neighbour ``label`` (``mask``) as a whole object."""
+    return pipe.plan(obs, instruction, visible, grounding_context=None, reasoner=_FixedReasoner(label),
+                     grounder=_MaskGrounder(mask, label), extra=extra)
+
+
+# --------------------------------------------------------------------------- blocker choice
+def _world_points(obs: Observation, mask: np.ndarray, voxel_m: float = 0.01) -> np.ndarray:
+    from ..grasping.normals import voxel_downsample
+
+    m = np.asarray(mask, bool) & obs.valid_depth
+    if not m.any() or obs.T_world_camera is None:
+        return np.zeros((0, 3))
+    pts = transform_points(obs.T_world_camera, obs.points_cam(m))
+    return voxel_downsample(pts, voxel_m) if len(pts) else pts
+
+
+def neighbour_masks(pipe, obs: Observation, visible, affordance: Affordance | None, target_mask: np.ndarray,
+                    grounding_context: dict | None) -> tuple[list[dict], str]:
+    """The objects in view other than the target, each ``{object, instance, mask}``, and where their
+    masks came from. Oracle grounder: the renderer's instance masks; any other grounder: each other
+    label grounded with it (labels it cannot ground are left out)."""
+    from ..grounding.oracle import normalise_label
+
+    target_mask = np.asarray(target_mask, bool)
+    out: list[dict] = []
+
+    def add(label, inst, mask):
+        mask = np.asarray(mask, bool)
+        n = int(mask.sum())
+        if n and int((mask & target_mask).sum()) < 0.5 * n:
+            out.append({"object": label, "instance": inst, "mask": mask & ~target_mask})
+
+    if pipe.config.grounder == "oracle" and grounding_context and "instance_mask" in grounding_context:
+        inst = np.asarray(grounding_context["instance_mask"])
+        for i in np.unique(inst[inst != 0]):
+            add(grounding_context["labels"].get(int(i), "object"), int(i), inst == i)
+        return out, "oracle instance masks (simulator ground truth)"
+    want = normalise_label(affordance.object) if affordance else None
+    for label in visible or ():
+        if normalise_label(label) == want:
+            continue
+        try:
+            g = pipe.grounder.ground(obs, Affordance("clear the way", label, label, "move aside"), grounding_context)
+        except Exception:  # noqa: BLE001 - a label the grounder cannot find is no neighbour
+            continue
+        if g is not None and g.object_mask is not None:
+            add(label, None, g.object_mask)
+    return out, f"grounder {pipe.config.grounder} object masks"
+
+
+def blocker_scores(part_pts: np.ndarray, object_pts: np.ndarray, neighbour_pts: np.ndarray,
+                   cfg: MultiConfig = MultiConfig()) -> tuple[float, int]:
+    """(distance of the neighbour to the target object, its points within ``reach_m`` of the
+    target's part) from world points (1 cm voxels)."""
+    from scipy.spatial import cKDTree
+
+    if not len(neighbour_pts) or not len(object_pts):
+        return float("inf"), 0
+    d_obj = float(cKDTree(object_pts).query(neighbour_pts, k=1)[0].min())
+    ref = part_pts if len(part_pts) else object_pts
+    near = int((cKDTree(ref).query(neighbour_pts, k=1)[0] < cfg.reach_m).sum())
+    return d_obj, near
+
+
+def rank_blockers(cands: list[dict]) -> list[dict]:
+    """Blockers best first: most grasps enabled by its removal alone, then most points near the part;
+    a neighbour that does neither is no blocker."""
+    useful = [c for c in cands if c["enables"] > 0 or c["near_points"] > 0]
+    return sorted(useful, key=lambda c: (-c["enables"], -c["near_points"], c["distance_m"]))
+
+
+def choose_blocker(scene, pipe, obs: Observation, instruction: str, visible, plan, grounding_context,
+                   reasoner, excluded_target: list, cfg: MultiConfig = MultiConfig(),
+                   only: str | None = None) -> tuple[list[dict], str]:
+    """Rank the neighbours that block the target's part (see the module docstring). Returns the
+    ranked candidates (``object``, ``instance``, ``mask``, ``enables``, ``near_points``,
+    ``distance_m``), best first, and the mask source. ``only``: the neighbours with this label,
+    nearest first, without planning (the object a failed grasp lifted or held with the target)."""
+    from ..sim.execution import make_reachable
+
+    g = plan.grounding
+    if g is None or obs.T_world_camera is None:
+        return [], "no grounding of the target"
+    neigh, source = neighbour_masks(pipe, obs, visible, plan.affordance, g.object_mask, grounding_context)
+    part_w = _world_points(obs, g.part_mask, 0.005)
+    obj_w = _world_points(obs, g.object_mask, 0.005)
+    for c in neigh:
+        c["distance_m"], c["near_points"] = blocker_scores(part_w, obj_w, _world_points(obs, c["mask"]), cfg)
+        c["enables"] = 0
+    near = sorted((c for c in neigh if c["distance_m"] <= cfg.blocker_near_m), key=lambda c: c["distance_m"])
+    if only is not None:
+        return [c for c in near if c["object"] == only], source
+    for c in near[: cfg.blocker_candidates]:
+        depth = np.array(obs.depth_m, copy=True)
+        depth[c["mask"]] = 0.0  # the neighbour's points taken out: no obstacle for hand nor arm
+        obs2 = Observation(obs.rgb, depth, obs.intrinsics, obs.T_world_camera)
+        reach = excluding(make_reachable(scene, obs.T_world_camera, observation=obs2), obs.T_world_camera,
+                          excluded_target, cfg)
+        try:
+            res = pipe.plan(obs2, instruction, visible, grounding_context=grounding_context, reasoner=reasoner,
+                            extra={"reachable": reach})
+            c["enables"] = len(drop_excluded(res.grasps, obs.T_world_camera, excluded_target, cfg)) if res.ok else 0
+        except AffordGraspError:
+            c["enables"] = 0
+    return rank_blockers(near), source
+
+
+# --------------------------------------------------------------------------- the loop
+def _grasp_doc(result, grasps: Grasps) -> dict:
+    T_w = result.observation.T_world_camera @ grasps.poses[0]
+    return {"T_world_grasp": np.round(T_w, 5).tolist(), "score": float(grasps.score[0]),
+            "width_m": float(grasps.width_m[0])}
+
+
+def _jsonable(d) -> Any:
+    return json.loads(json.dumps(d, default=str))
+
+
+class _Loop:
+    """State of one multi-action run on a scene (see :func:`multi_action_loop`)."""
+
+    def __init__(self, scene, pipe, instruction, max_actions, reasoner, oracle_grounding, exec_config,
+                 on_frame, cfg):
+        self.scene, self.pipe, self.instruction = scene, pipe, instruction
+        self.K, self.reasoner, self.oracle = int(max_actions), reasoner, bool(oracle_grounding)
+        self.exec_config, self.on_frame, self.cfg = exec_config, on_frame, cfg
+        self.actions: list[dict] = []
+        self.excluded: dict[Any, list[np.ndarray]] = {}
+        self.slots: list[tuple[float, float]] = []  # where this robot put objects down
+        self.entangled: str | None = None
+        self.timings: dict[str, float] = {}
+        self.out: dict[str, Any] = {"success": False, "failure": None, "stop": None}
+
+    def t(self, stage: str, t0: float) -> float:
+        ms = (time.perf_counter() - t0) * 1e3
+        self.timings[stage] = self.timings.get(stage, 0.0) + ms
+        return ms
+
+    def observe(self, k: int):
+        t0 = time.perf_counter()
+        scene = self.scene
+        rng = None
+        if k > 0 and not scene.world.camera.sensor.ideal:  # a new frame, new sensor noise
+            rng = np.random.default_rng([int(scene.seed), 1, k])
+        render = scene.render(rng)
+        self.t("render", t0)
+        visible = sorted({render.labels[i] for i in np.unique(render.instance_mask) if i in render.labels})
+        ctx = None
+        if self.oracle:
+            ctx = {"instance_mask": render.instance_mask, "part_masks": render.part_masks,
+                   "labels": render.labels, "target_instance": scene.target.instance_id}
+        return render.observation, visible, ctx
+
+    def plan_target(self, obs, visible, ctx):
+        from ..sim.execution import make_reachable
+
+        reach = excluding(make_reachable(self.scene, obs.T_world_camera, observation=obs), obs.T_world_camera,
+                          self.excluded.get("target", []), self.cfg)
+        result = self.pipe.plan(obs, self.instruction, visible, grounding_context=ctx, reasoner=self.reasoner,
+                                extra={"reachable": reach})
+        for k, v in result.timings_ms.items():
+            self.timings[k] = self.timings.get(k, 0.0) + v
+        grasps = drop_excluded(result.grasps, obs.T_world_camera, self.excluded.get("target", []), self.cfg) \
+            if result.ok else result.grasps
+        return result, grasps
+
+    def execute(self, obj, T_w, width):
+        from ..sim.actions import execute_on
+
+        t0 = time.perf_counter()
+        outcome = execute_on(self.scene, obj, T_w, width, config=self.exec_config, on_frame=self.on_frame)
+        return outcome, self.t("execute", t0)
+
+    def lowered_retreat(self, outcome=None):
+        """Leave the scene; after a lift, first put back down what the hand may still hold."""
+        from ..sim.actions import retreat
+        from ..sim.execution import ExecConfig
+
+        t0 = time.perf_counter()
+        phase = (outcome.details or {}).get("phase") if outcome is not None else None
+        cfg = ExecConfig.named(self.exec_config) if isinstance(self.exec_config, str) else \
+            (self.exec_config or ExecConfig())
+        retreat(self.scene, lower_m=cfg.lift_m - 0.01 if phase in ("lift", "hold", "done") else 0.0)
+        self.t("retreat", t0)
+
+    def grasp_target(self, k, result, grasps, why) -> bool:
+        """Action k: the target's best grasp. True when the episode is over (success)."""
+        from ..sim.success import body_positions
+
+        T_w = result.observation.T_world_camera @ grasps.poses[0]
+        others = [o for o in self.scene.objects if o.body_id != self.scene.target.body_id]
+        before = body_positions(self.scene.world.client, [o.body_id for o in others])
+        outcome, ms = self.execute(self.scene.target, T_w, float(grasps.width_m[0]))
+        after = body_positions(self.scene.world.client, [o.body_id for o in others])
+        held = (outcome.details or {}).get("held_object")
+        moved = sorted(((float(np.linalg.norm(after[o.body_id] - before[o.body_id])), o.category) for o in others),
+                       reverse=True)
+        act = {"index": k + 1, "kind": "grasp_target", "object": self.scene.target.category, "why": why,
+               "plan": {"n_grasps": int(result.n_proposed), "n_ranked": int(len(grasps)),
+                        "excluded": len(self.excluded.get("target", []))},
+               "grasp": _grasp_doc(result, grasps), "success": bool(outcome.success),
+               "failure": None if outcome.success else (outcome.failure or "slipped"),
+               "outcome": {k2: v for k2, v in outcome.to_dict().items() if k2 != "details"},
+               "phase": (outcome.details or {}).get("phase"), "held_object": held,
+               "timings_ms": {"execute": round(ms, 1)}}
+        self.actions.append(act)
+        self.out["last_target"] = {"grasp": act["grasp"], "outcome": outcome, "n_grasps": int(result.n_proposed)}
+        if outcome.success:
+            self.out.update(success=True, failure=None, stop="succeeded")
+            return True
+        self.out["failure"] = act["failure"]
+        self.excluded.setdefault("target", []).append(T_w)
+        if act["failure"] == "wrong_object" and held and held != self.scene.target.category and \
+                self.put_aside_held(act, held, T_w, result.observation):
+            return False
+        if act["failure"] == "wrong_object":
+            # what the hand held, or else what it moved most, instead of (or with) the target: the
+            # robot sees it in its hand or displaced; it is moved aside before the next try
+            if held and held != self.scene.target.category:
+                self.entangled = held
+            elif moved and moved[0][0] > 0.02:
+                self.entangled = moved[0][1]
+            act["entangled"] = self.entangled
+        self.lowered_retreat(outcome)
+        return False
+
+    def put_aside_held(self, act, held: str, T_w, obs) -> bool:
+        """The hand lifted a neighbour instead of the target: carry it aside now (the same action)."""
+        from ..sim.actions import place_aside
+        from ..sim.execution import observed_obstacles
+        from ..sim.success import body_positions
+
+        obj = next((o for o in self.scene.objects if o.category == held and o.body_id != self.scene.target.body_id
+                    and body_positions(self.scene.world.client, [o.body_id])[o.body_id][2]
+                    > self.scene.world.table_z + 0.08), None)
+        if obj is None:
+            return False
+        t0 = time.perf_counter()
+        act["place"] = place_aside(self.scene, obj, float(T_w[2, 3]), observed_obstacles(obs, self.scene.world.table_z),
+                                   taken=self.slots)
+        act["placed_object"] = held
+        act["timings_ms"]["place"] = round(self.t("place", t0), 1)
+        if "slot_xy" in act["place"]:
+            self.slots.append(tuple(act["place"]["slot_xy"]))
+        self.entangled = None
+        self.lowered_retreat()
+        return True
+
+    def remove_blocker(self, k, obs, visible, ctx, result, only: str | None = None) -> bool:
+        """Action k: move the neighbour that blocks the target most (``only``: the nearest object of
+        that label). False when nothing can be removed."""
+        from ..sim.actions import place_aside
+        from ..sim.execution import make_reachable, observed_obstacles
+
+        t0 = time.perf_counter()
+        ranked, source = choose_blocker(self.scene, self.pipe, obs, self.instruction, visible, result, ctx,
+                                        self.reasoner, self.excluded.get("target", []), self.cfg, only=only)
+        ms_choice = self.t("blocker", t0)
+        summary = [{"object": c["object"], "enables_grasps": c["enables"], "near_points": c["near_points"],
+                    "distance_m": round(c["distance_m"], 4)} for c in ranked]
+        for c in ranked[:3]:
+            key = ("neighbour", c["instance"] if c["instance"] is not None else c["object"])
+            excl = self.excluded.get(key, [])
+            reach = excluding(make_reachable(self.scene, obs.T_world_camera, observation=obs), obs.T_world_camera,
+                              excl, self.cfg)
+            t1 = time.perf_counter()
+            try:
+                plan = plan_whole_object(self.pipe, obs, self.instruction, visible, c["object"], c["mask"],
+                                         {"reachable": reach})
+            except AffordGraspError:
+                continue
+            self.t("plan_blocker", t1)
+            grasps = drop_excluded(plan.grasps, obs.T_world_camera, excl, self.cfg) if plan.ok else plan.grasps
+            if not plan.ok or not len(grasps):
+                continue
+            obj = self._scene_object(c, ctx)
+            if obj is None:
+                continue
+            T_w = obs.T_world_camera @ grasps.poses[0]
+            outcome, ms = self.execute(obj, T_w, float(grasps.width_m[0]))
+            held = bool(outcome.lifted and outcome.both_fingers_contact and not outcome.others_disturbed)
+            why = f"the last grasp of the target held the {only} too" if only else \
+                f"the target's part has no feasible grasp ({result.failure}: {result.message})"
+            act = {"index": k + 1, "kind": "remove_blocker", "object": c["object"], "why": why,
+                   "blocker": {"source": source, "ranked": summary, "chosen": c["object"]},
+                   "plan": {"n_grasps": int(plan.n_proposed), "excluded": len(excl)},
+                   "grasp": _grasp_doc(plan, grasps), "held": held,
+                   "outcome": {k2: v for k2, v in outcome.to_dict().items() if k2 != "details"},
+                   "phase": (outcome.details or {}).get("phase"),
+                   "timings_ms": {"choose": round(ms_choice, 1), "execute": round(ms, 1)}}
+            if held:
+                t2 = time.perf_counter()
+                act["place"] = place_aside(self.scene, obj, float(T_w[2, 3]),
+                                           observed_obstacles(obs, self.scene.world.table_z), taken=self.slots)
+                if "slot_xy" in act["place"]:
+                    self.slots.append(tuple(act["place"]["slot_xy"]))
+                act["timings_ms"]["place"] = round(self.t("place", t2), 1)
+                if not act["place"]["placed"]:
+                    self.excluded.setdefault(key, []).append(T_w)
+                self.lowered_retreat()
+            else:
+                self.excluded.setdefault(key, []).append(T_w)
+                self.lowered_retreat(outcome)
+            act["success"] = bool(held and act.get("place", {}).get("placed"))
+            act["failure"] = None if act["success"] else ("not_placed" if held else (outcome.failure or "slipped"))
+            self.actions.append(_jsonable(act))
+            return True
+        self.out["blocker"] = {"source": source, "ranked": summary,
+                               "reason": "no neighbour blocks the part" if not ranked else
+                               "no feasible grasp on any of the blocking neighbours"}
+        return False
+
+    def _scene_object(self, c, ctx):
+        """The simulator object behind a neighbour mask (to judge the removal; never given to the method)."""
+        if c["instance"] is not None:
+            return self.scene.object_by_instance(c["instance"])
+        if ctx is None:
+            return None
+        inst = np.asarray(ctx["instance_mask"])[c["mask"]]
+        inst = inst[inst != 0]
+        return self.scene.object_by_instance(int(np.bincount(inst).argmax())) if len(inst) else None
+
+    def run(self) -> dict:
+        for k in range(self.K):
+            obs, visible, ctx = self.observe(k)
+            try:
+                result, grasps = self.plan_target(obs, visible, ctx)
+            except AffordGraspError as e:
+                msg = str(e)
+                self.out.update(failure="no_object" if "not in view" in msg or "object" in msg.lower() else "error",
+                                error=msg, stop="plan error")
+                break
+            if k == 0:
+                self.out["first_plan"] = result
+            if result.ok and len(grasps):
+                held, self.entangled = self.entangled, None
+                if held and k < self.K - 1 and self.pipe.config.use_reasoner and \
+                        self.remove_blocker(k, obs, visible, ctx, result, only=held):
+                    continue
+                why = "first attempt" if not self.actions else \
+                    f"retry after {self.actions[-1]['kind']} ({self.actions[-1].get('failure') or 'done'})"
+                if self.grasp_target(k, result, grasps, why):
+                    break
+                continue
+            self.out["failure"] = {"no_part": "no_grasp", "no_object": "no_object"}.get(result.failure, "no_grasp")
+            self.out["error"] = result.message if not result.ok else "every grasp is near a failed one"
+            if self.out["failure"] != "no_grasp" or not self.pipe.config.use_reasoner:
+                self.out["stop"] = "no target to clear the way to"
+                break
+            if k == self.K - 1:
+                self.out["stop"] = "no feasible grasp in the last action"
+                break
+            if not self.remove_blocker(k, obs, visible, ctx, result):
+                self.out["stop"] = "no feasible grasp and nothing to remove"
+                break
+        else:
+            self.out["stop"] = self.out["stop"] or "action budget spent"
+        self.out["actions"] = self.actions
+        self.out["timings_ms"] = self.timings
+        return self.out
+
+
+def multi_action_loop(scene, pipe, instruction: str, max_actions: int, *, reasoner=None,
+                      oracle_grounding: bool = True, exec_config=None, on_frame=None,
+                      config: MultiConfig | None = None) -> dict[str, Any]:
+    """Run up to ``max_actions`` physical actions on ``scene`` with ``pipe`` for ``instruction``.
+
+    ``reasoner``: an override (the oracle reasoner of an episode); ``oracle_grounding``: give the
+    grounder the renderer's segmentation (the ``oracle`` grounder). Returns ``success``, ``failure``
+    (the last target attempt's word), ``stop`` (why it ended), ``actions`` (one JSON-able dict per
+    action: ``index``, ``kind`` = ``grasp_target`` | ``remove_blocker``, ``object``, ``why``,
+    ``plan``, ``grasp``, ``outcome``, ``success``, ``failure``, ``timings_ms``; removals also
+    ``blocker`` and ``place``), ``first_plan`` (the first PlanResult), ``last_target`` (the last
+    target grasp and its Outcome), ``timings_ms`` (per stage, summed) and, when it stopped without
+    a removal, ``blocker``.
+    """
+    k = check_max_actions(max_actions)
+    return _Loop(scene, pipe, instruction, k, reasoner, oracle_grounding, exec_config, on_frame,
+                 config or MultiConfig()).run()
+
+
+# --------------------------------------------------------------------------- the benchmark episode
+def _first_action_failure(out: dict) -> str | None:
+    """What the one-shot episode would have recorded: the first target grasp's word, or the first
+    plan's failure when the first action was a removal or nothing was done."""
+    acts = out.get("actions") or []
+    if acts and acts[0]["kind"] == "grasp_target":
+        return acts[0]["failure"]
+    first = out.get("first_plan")
+    if first is not None and not first.ok:
+        return {"no_part": "no_grasp", "no_object": "no_object"}.get(first.failure, "no_grasp")
+    return out.get("failure") or "no_grasp"
+
+
+def multi_record(record: dict, out: dict, max_actions: int, method: str) -> dict:
+    """Fill an episode record (``run_episode``'s fields) from a :func:`multi_action_loop` result:
+    the top-level verdict is the episode's (within K actions), ``grasp`` / ``outcome`` /
+    ``execution`` / ``held_object`` are the last target grasp's; added: ``max_actions``,
+    ``n_actions``, ``success_at_1`` / ``failure_at_1`` (the first action alone: the one-shot
+    protocol), ``stop`` and ``actions``."""
+    first = out.get("first_plan")
+    if first is not None:
+        if first.affordance is not None:
+            record["chosen_object"] = first.affordance.object
+            record["chosen_part"] = first.affordance.part
+            record["reasoning"] = first.affordance.reasoning[:300]
+        record["n_grasps"] = first.n_proposed
+    record["timings_ms"].update(out.get("timings_ms") or {})
+    last = out.get("last_target")
+    record["success"] = bool(out.get("success"))
+    record["failure"] = None if record["success"] else (out.get("failure") or "no_grasp")
+    if last is not None:
+        oc = last["outcome"]
+        record["lifted"], record["on_part"] = bool(oc.lifted), bool(oc.on_part)
+        record["grasp"] = last["grasp"]
+        record["outcome"] = {k: v for k, v in oc.to_dict().items() if k != "details"}
+        if oc.details:
+            record["execution"] = _jsonable(oc.details)
+        held = (oc.details or {}).get("held_object")
+        if held is not None:
+            record["held_object"] = held
+        if method == "graspnet":
+            record["chosen_object"] = held
+    if not record["success"] and out.get("error"):
+        record["error"] = out["error"]
+    acts = out.get("actions") or []
+    record.update(max_actions=int(max_actions), n_actions=len(acts),
+                  success_at_1=bool(acts and acts[0]["kind"] == "grasp_target" and acts[0]["success"]),
+                  failure_at_1=None if acts and acts[0]["kind"] == "grasp_target" and acts[0]["success"]
+                  else _first_action_failure(out),
+                  stop=out.get("stop"), actions=acts)
+    if out.get("blocker"):
+        record["blocker"] = _jsonable({k: v for k, v in out["blocker"].items()})
+    return record
+
+
+def run_multi_episode(spec, max_actions: int) -> dict[str, Any]:
+    """The benchmark episode of ``spec`` with up to ``max_actions`` physical actions (see
+    :func:`affordgrasp.bench.episode.run_episode` for the one-shot episode and the record)."""
+    import traceback
+
+    from ..sim.scenes import make_scene
+    from ..sim.world import WorldConfig
+    from .episode import _pipeline, episode_instruction
+
+    method, setting, category, seed = spec.method, spec.setting, spec.object, int(spec.seed)
+    backends = dict(getattr(spec, "backends", None) or {})
+    options = dict(getattr(spec, "options", None) or {})
+    sensor = getattr(spec, "sensor", None) or "clean"
+    timings: dict[str, float] = {}
+    record: dict[str, Any] = {"method": method, "setting": setting, "object": category, "seed": seed,
+                              "sensor": sensor, "instruction": None, "success": False, "lifted": False,
+                              "on_part": False, "failure": None, "chosen_object": None, "chosen_part": None,
+                              "backends": {}, "timings_ms": timings}
+    pipe = _pipeline(method, backends, options)
+    cfg = pipe.config
+    record["backends"] = cfg.backends()
+    instr = episode_instruction(category, seed)
+    record["instruction"] = instr["instruction"]
+    t0 = time.perf_counter()
+    scene = make_scene(setting, category, seed, config=WorldConfig(**{**dict(options.get("world") or {}),
+                                                                      "sensor": sensor}))
+    record["sensor"] = scene.world.camera.sensor.name
+    timings["scene"] = (time.perf_counter() - t0) * 1e3
+    try:
+        reasoner = None
+        if cfg.use_reasoner and cfg.reasoner == "oracle":
+            from ..reasoning.oracle import OracleReasoner
+
+            reasoner = OracleReasoner(object=scene.target.category, part=scene.target.task_part)
+        render = scene.render()  # the labels in view of the first frame, as the one-shot record has them
+        record["candidates"] = sorted({render.labels[i] for i in np.unique(render.instance_mask)
+                                       if i in render.labels})
+        out = multi_action_loop(scene, pipe, instr["instruction"], max_actions, reasoner=reasoner,
+                                oracle_grounding=cfg.use_reasoner and cfg.grounder == "oracle")
+        return multi_record(record, out, max_actions, method)
+    except AffordGraspError as e:
+        record.update(failure="error", error=str(e), max_actions=int(max_actions))
+        return record
+    except Exception as e:  # noqa: BLE001 - a bug must not lose the benchmark: recorded, with its traceback tail
+        record.update(failure="error", error=f"{type(e).__name__}: {e}", max_actions=int(max_actions),
+                      traceback=traceback.format_exc()[-2000:])
+        return record
+    finally:
+        scene.world.close()
