@@ -477,8 +477,10 @@ class _Loop:
                 if held and k < self.K - 1 and self.pipe.config.use_reasoner and \
                         self.remove_blocker(k, obs, visible, ctx, result, only=held):
                     continue
-                why = "first attempt" if not self.actions else \
-                    f"retry after {self.actions[-1]['kind']} ({self.actions[-1].get('failure') or 'done'})"
+                last = self.actions[-1] if self.actions else None
+                why = "first attempt" if last is None else (
+                    f"after moving the {last['object']} aside" if last["kind"] == "remove_blocker" and last["success"]
+                    else f"retry after {last['kind']} failed ({last['failure']})")
                 if self.grasp_target(k, result, grasps, why):
                     break
                 continue

@@ -47,6 +47,47 @@ def _counts(recs: Sequence[Mapping[str, Any]]) -> dict[str, Any]:
             "on_part": on_part, "on_part_rate": _rate(on_part, n)}
 
 
+def _n_actions(r: Mapping[str, Any]) -> int:
+    """Physical actions of an episode record (a one-shot record: 1 when a grasp was executed)."""
+    n = r.get("n_actions")
+    return int(n) if isinstance(n, int) and not isinstance(n, bool) else int("grasp" in r)
+
+
+def _success_at_1(r: Mapping[str, Any]) -> bool:
+    """The first action's verdict (the one-shot protocol): ``success_at_1`` of a multi-action record,
+    ``success`` of a one-shot one."""
+    return bool(r.get("success_at_1")) if "success_at_1" in r or "max_actions" in r else bool(r.get("success"))
+
+
+def multi_counts(recs: Sequence[Mapping[str, Any]]) -> dict[str, Any]:
+    """GSR@1 (first action only), GSR@K (within the episode's K actions), the mean number of
+    actions (all episodes, and successful ones), and how many actions were removals and retries."""
+    n = len(recs)
+    at1 = sum(_success_at_1(r) for r in recs)
+    atk = sum(bool(r.get("success")) for r in recs)
+    acts = [_n_actions(r) for r in recs]
+    acts_ok = [a for a, r in zip(acts, recs) if r.get("success")]
+    kinds = [a.get("kind") for r in recs for a in (r.get("actions") or [])]
+    return {"executed": n, "successes_at_1": at1, "gsr_at_1": _rate(at1, n), "successes_at_k": atk,
+            "gsr_at_k": _rate(atk, n), "mean_actions": round(sum(acts) / n, 4) if n else None,
+            "mean_actions_success": round(sum(acts_ok) / len(acts_ok), 4) if acts_ok else None,
+            "removals": kinds.count("remove_blocker"),
+            "retries": sum(max(0, [a.get("kind") for a in (r.get("actions") or [])].count("grasp_target") - 1)
+                           for r in recs)}
+
+
+def _multi_cell(per_obj_recs: Mapping[str, Sequence[Mapping[str, Any]]], k: int) -> dict[str, Any]:
+    objs = {o: multi_counts(rs) for o, rs in per_obj_recs.items()}
+    pooled = multi_counts([r for rs in per_obj_recs.values() for r in rs])
+
+    def avg(key):
+        v = [c[key] for c in objs.values() if c[key] is not None]
+        return round(sum(v) / len(v), 6) if v else None
+
+    return {"max_actions": k, "objects": objs, "avg_gsr_at_1": avg("gsr_at_1"), "avg_gsr_at_k": avg("gsr_at_k"),
+            "avg_mean_actions": avg("mean_actions"), **pooled}
+
+
 def wilson_interval(successes: int, n: int, z: float = 1.959964) -> tuple[float, float] | None:
     """95 % Wilson score interval of a rate (None when n = 0)."""
     if n <= 0:
@@ -158,6 +199,9 @@ def summarise(records: Iterable[Mapping[str, Any]], specs: Sequence[EpisodeSpec]
                 "gsr_ci95": [round(ci[0], 6), round(ci[1], 6)] if ci else None,
                 "failures": _failures(pooled),
             }
+            k = max((s.max_actions for s in specs if (s.method, s.setting) == (m, st)), default=1)
+            if k > 1:  # multi-action episodes: GSR@1 and GSR@K apart (a one-shot run's summary is unchanged)
+                results[m][st]["multi_action"] = _multi_cell({o: cells.get((m, st, o), []) for o in objs}, k)
     # each method against ours on the same episodes (wins = it succeeded where ours failed)
     outcome: dict[tuple[str, str], dict[tuple, bool]] = {}
     for (m, st, o), rs in cells.items():
@@ -202,7 +246,9 @@ def summarise(records: Iterable[Mapping[str, Any]], specs: Sequence[EpisodeSpec]
             timings[m] = {stage: {"n": len(v), "p50": round(_percentile(v, 50), 3),
                                   "p95": round(_percentile(v, 95), 3)} for stage, v in samples.items()}
 
+    max_k = max((s.max_actions for s in specs), default=1)
     return {
+        **({"max_actions": max_k} if max_k > 1 else {}),
         "schema": SCHEMA_VERSION,
         "episodes": {
             "requested": len(wanted),
@@ -321,6 +367,48 @@ def _gsr_table(summary: Mapping[str, Any], setting: str) -> list[str]:
     return lines + [""] + notes
 
 
+def _multi_table(summary: Mapping[str, Any], setting: str, key: str, avg_key: str, fmt=_fmt) -> list[str]:
+    objs = summary["objects"]
+    lines = ["| method | " + " | ".join(objs + ["avg"]) + " |", "|---" * (len(objs) + 2) + "|"]
+    for m in summary["methods"]:
+        cell = (summary["results"].get(m, {}).get(setting) or {}).get("multi_action")
+        if cell is None:
+            continue
+        vals = ["" if o not in cell["objects"] else fmt(cell["objects"][o][key]) for o in objs]
+        lines.append(f"| {_label(m)} | " + " | ".join(vals) + f" | {fmt(cell[avg_key])} |")
+    return lines
+
+
+def _multi_section(summary: Mapping[str, Any]) -> list[str]:
+    """GSR@1, GSR@K and the mean number of actions of multi-action runs, one table each per setting."""
+    k = summary["max_actions"]
+    sensor = summary.get("sensor") or "clean"
+    out = [f"## Multi-action episodes: up to {k} physical actions", "",
+           (f"GSR@1: the first action alone (the paper's one-shot protocol: the same render, plan and "
+            f"execution as a one-shot episode). GSR@{k}: the target lifted by its task part, nothing else "
+            f"lifted, within {k} actions; an action is a grasp of the target (a retry excludes the failed "
+            f"grasps) or the removal of a blocking neighbour (grasped whole and put down beside the "
+            f"workspace). No removal is started in the last action."), ""]
+    for st in summary["settings"]:
+        if not any("multi_action" in (per.get(st) or {}) for per in summary["results"].values()):
+            continue
+        out += [f"### GSR@1: {st} (sensor: {sensor})", ""] + _multi_table(summary, st, "gsr_at_1", "avg_gsr_at_1")
+        out += ["", f"### GSR@{k}: {st} (sensor: {sensor})", ""]
+        out += _multi_table(summary, st, "gsr_at_k", "avg_gsr_at_k")
+        out += ["", f"### Mean number of actions: {st} (sensor: {sensor})", ""]
+        out += _multi_table(summary, st, "mean_actions", "avg_mean_actions")
+        out += ["", "| method | episodes | GSR@1 | GSR@" + str(k) + " | mean actions | mean actions (successes) "
+                "| removals | retries |", "|---|---|---|---|---|---|---|---|"]
+        for m in summary["methods"]:
+            c = (summary["results"].get(m, {}).get(st) or {}).get("multi_action")
+            if c is not None:
+                out.append(f"| {m} | {c['executed']} | {_fmt(c['gsr_at_1'])} | {_fmt(c['gsr_at_k'])} | "
+                           f"{_fmt(c['mean_actions'])} | {_fmt(c['mean_actions_success'])} | {c['removals']} | "
+                           f"{c['retries']} |")
+        out.append("")
+    return out
+
+
 def render_report(summary: Mapping[str, Any]) -> str:
     """``report.md`` as text."""
     ep = summary["episodes"]
@@ -345,9 +433,13 @@ def render_report(summary: Mapping[str, Any]) -> str:
         out.append("- versions: " + ", ".join(f"{k} {v}" for k, v in meta["versions"].items()))
     out.append("")
 
+    k = summary.get("max_actions", 1)
+    within = f", GSR@{k}: success within {k} actions" if k > 1 else ""
     for st in summary["settings"]:
-        out += [f"## Grasp success rate: {st} (sensor: {summary.get('sensor') or 'clean'})", ""]
+        out += [f"## Grasp success rate: {st} (sensor: {summary.get('sensor') or 'clean'}{within})", ""]
         out += _gsr_table(summary, st) + [""]
+    if k > 1:
+        out += _multi_section(summary)
 
     out += ["## Lift-only and on-part rates", "",
             ("Lifted: the target rose >= 10 cm and stayed, whatever part was held. On part: both "
@@ -437,7 +529,9 @@ def plot_gsr(summary: Mapping[str, Any], path: str | os.PathLike) -> Path:
         ax.set_xticks(range(len(objs)), objs)
         ax.set_ylim(0, 1.05)
         ax.set_ylabel("GSR")
-        ax.set_title(f"{st}: grasp success rate per object (sensor: {summary.get('sensor') or 'clean'})")
+        k = summary.get("max_actions", 1)
+        what = f"GSR@{k} (within {k} actions)" if k > 1 else "grasp success rate"
+        ax.set_title(f"{st}: {what} per object (sensor: {summary.get('sensor') or 'clean'})")
         ax.grid(axis="y", alpha=0.3)
         ax.legend(fontsize=8, loc="upper left", bbox_to_anchor=(1.01, 1.0))
     n = summary["episodes"]["executed"]

@@ -34,6 +34,9 @@ def add_arguments(p) -> None:
     p.add_argument("--method", default="ours", choices=list(METHODS), help="pipeline preset (docs/PROTOCOL.md)")
     p.add_argument("--grasp", default="antipodal", help="grasp generator backend")
     p.add_argument("--reasoner", default="knowledge", help="reasoner backend (knowledge is offline)")
+    p.add_argument("--max-actions", type=int, default=1, metavar="K",
+                   help="physical actions allowed (default 1: one grasp); with K > 1 a blocking neighbour is "
+                        "moved aside and a failed grasp retried (docs/PROTOCOL.md section 10)")
     p.add_argument("--no-gif", action="store_true", help="skip the execution animation")
     p.add_argument("--out", default="demo_out", help="output directory")
 
@@ -50,6 +53,8 @@ def run(args) -> int:
     if not args.instruction.strip():
         raise InputError("the instruction is empty")
     sensor = sensor_name(args)
+    if isinstance(args.max_actions, bool) or args.max_actions < 1:
+        raise InputError("--max-actions must be at least 1")
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     cfg = PipelineConfig.for_method(args.method, reasoner=args.reasoner, grounder="oracle", grasp=args.grasp)
@@ -72,6 +77,8 @@ def run(args) -> int:
                "target_instance": scene.target.instance_id}
         robot = scene.world.robot
         T_wc = obs.T_world_camera
+        if args.max_actions > 1:
+            return _run_multi(args, scene, pipe, cfg, out, sensor, target_cat, t_start)
         result = pipe.plan(obs, args.instruction, visible, grounding_context=ctx,
                            extra={"reachable": make_reachable(scene, T_wc, observation=obs)})
         a = result.affordance
@@ -126,3 +133,56 @@ def run(args) -> int:
         return 0
     finally:
         scene.world.close()
+
+
+def _gif_recorder(scene, robot):
+    """(frames, on_frame): small RGB frames of the execution, taken every 30 physics steps."""
+    from ..sim.camera import SimCamera
+
+    frames: list[np.ndarray] = []
+    cam = scene.world.camera
+    cam_small = SimCamera(cam.eye_world, cam.target_world, 320, 240, cam.hfov_deg)
+
+    def on_frame():
+        frames.append(cam_small.render(scene.world.client).rgb)
+
+    robot.step_hook, robot.step_hook_every = on_frame, 30
+    return frames, on_frame
+
+
+def _run_multi(args, scene, pipe, cfg, out: Path, sensor: str, target_cat: str, t_start: float) -> int:
+    """``demo --max-actions K``: the multi-action loop on the demo scene; prints every action."""
+    from ..bench.multi import multi_action_loop
+    from ..io import write_plan_outputs
+    from ..viz import write_gif
+
+    robot = scene.world.robot
+    frames, on_frame = ([], None) if args.no_gif else _gif_recorder(scene, robot)
+    res = multi_action_loop(scene, pipe, args.instruction, args.max_actions, on_frame=on_frame)
+    robot.step_hook = None
+    paths = {}
+    first = res.get("first_plan")
+    if first is not None:
+        a = first.affordance
+        if a is not None:
+            print(f"instruction: {args.instruction!r}\ntask: {a.task}\nobject: {a.object}\npart: {a.part}")
+        title = f"{args.instruction!r} -> {a.object} / {a.part}" if a else args.instruction
+        paths = write_plan_outputs(first, out, title=title)
+    for act in res["actions"]:
+        verdict = "ok" if act["success"] else act["failure"]
+        extra = f", put down at {act['place'].get('slot_xy')}" if act.get("place", {}).get("placed") else ""
+        print(f"action {act['index']}: {act['kind']} {act['object']} ({act['why']}): {verdict}{extra}")
+    verdict = "SUCCESS" if res["success"] else f"FAILED ({res['failure']})"
+    print(f"outcome: {verdict} after {len(res['actions'])} of at most {args.max_actions} actions ({res['stop']})")
+    if frames:
+        write_gif(out / "execution.gif", frames, fps=12)
+        paths["gif"] = out / "execution.gif"
+    doc = {"instruction": args.instruction, "scene": {"setting": args.setting, "target": target_cat,
+                                                      "seed": args.seed, "sensor": sensor},
+           "backends": cfg.backends(), "max_actions": args.max_actions, "success": bool(res["success"]),
+           "failure": res["failure"], "stop": res["stop"], "actions": res["actions"],
+           "timings_ms": {k: round(v, 1) for k, v in res["timings_ms"].items()}}
+    (out / "outcome.json").write_text(json.dumps(doc, indent=2, default=str))
+    print("wrote: " + ", ".join(str(p) for p in paths.values()) + f", {out / 'outcome.json'}")
+    print(f"done in {time.perf_counter() - t_start:.1f} s")
+    return 0 if res["success"] else 1
