@@ -69,8 +69,8 @@ def multi_counts(recs: Sequence[Mapping[str, Any]]) -> dict[str, Any]:
     acts_ok = [a for a, r in zip(acts, recs) if r.get("success")]
     kinds = [a.get("kind") for r in recs for a in (r.get("actions") or [])]
     return {"executed": n, "successes_at_1": at1, "gsr_at_1": _rate(at1, n), "successes_at_k": atk,
-            "gsr_at_k": _rate(atk, n), "mean_actions": round(sum(acts) / n, 4) if n else None,
-            "mean_actions_success": round(sum(acts_ok) / len(acts_ok), 4) if acts_ok else None,
+            "gsr_at_k": _rate(atk, n), "mean_actions": round(sum(acts) / n, 6) if n else None,
+            "mean_actions_success": round(sum(acts_ok) / len(acts_ok), 6) if acts_ok else None,
             "removals": kinds.count("remove_blocker"),
             "retries": sum(max(0, [a.get("kind") for a in (r.get("actions") or [])].count("grasp_target") - 1)
                            for r in recs)}
