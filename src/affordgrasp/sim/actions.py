@@ -5,7 +5,8 @@ the simulated Panda's under position control, stepping the physics; nothing is t
 arm's final reset to its parked pose (where it already is after :func:`retreat`) before a render.
 
 - :func:`execute_on`: :func:`~affordgrasp.sim.execution.execute_grasp` on any object of the scene
-  (judged as if that object were the target: lifted, held by both fingers, nothing else lifted).
+  (judged as if that object were the target: lifted, held by both fingers, nothing else lifted;
+  objects that fell off the table are left out).
 - :func:`place_aside`: the hand holds an object after a lift: raise it, carry it in joint space
   above a free put-down slot outside the workspace, lower it until it is back at the height it was
   picked from (plus a small gap), open, rise.
@@ -31,8 +32,11 @@ PLACE_SLOTS_XY: tuple[tuple[float, float], ...] = (
 )
 #: Gaps between the object and the table when it is let go, tried in order (metres).
 PLACE_GAPS_M = (0.015, 0.04)
-#: Height above the table of the carry (metres).
+#: Height above the table of the carry (metres), and its speed (m/s).
 CARRY_HEIGHT_M = 0.32
+CARRY_SPEED_M_S = 0.15
+#: A put-down object must end within this of its slot (metres, horizontally) and on the table.
+PLACE_TOL_M = 0.15
 #: A slot is taken when at least ``SLOT_MIN_POINTS`` observed points (1 cm grid) higher than
 #: ``SLOT_HEIGHT_M`` above the table lie within ``SLOT_CLEAR_M`` of it (a depth camera's noise at the
 #: far end of the table reaches 2 cm; an object stands out above 3 cm).
@@ -47,7 +51,11 @@ def execute_on(scene, obj, T_world_grasp: np.ndarray, width_m: float | None, con
     target included, must not rise). Returns the :class:`~affordgrasp.types.Outcome`."""
     from .execution import execute_grasp
 
-    return execute_grasp(replace(scene, target=obj), T_world_grasp, width_m, config=config, on_frame=on_frame)
+    # an object that fell off the table (a drop on the way) is out of the scene: it would count as
+    # "moved" at every step of every later motion
+    objects = [o for o in scene.objects if o.body_id == obj.body_id or on_table(scene, o)]
+    return execute_grasp(replace(scene, target=obj, objects=objects), T_world_grasp, width_m, config=config,
+                         on_frame=on_frame)
 
 
 def _yawed(T: np.ndarray, centre: np.ndarray, yaw: float) -> np.ndarray:
@@ -78,7 +86,7 @@ def free_slots(obstacles_world: np.ndarray | None, table_z: float,
 
 
 def _place_pose(robot, T_now: np.ndarray, pick_z: float, slot_xy, table_z: float):
-    """(T_place, T_carry, q_carry) for putting the held object down at ``slot_xy``: the hand's
+    """(T_place, T_carry, q_carry, yaw_deg) for putting the held object down at ``slot_xy``: the hand's
     orientation kept up to a yaw (tried 0, +-45, +-90, +-135, 180 degrees), the hand at the height it
     picked from plus a gap of :data:`PLACE_GAPS_M`; None when none is reachable."""
     tip = T_now[:3, 3]
@@ -95,7 +103,7 @@ def _place_pose(robot, T_now: np.ndarray, pick_z: float, slot_xy, table_z: float
             continue
         q_carry = robot.solve_ik(T_carry, seed=q_place)
         if q_carry is not None:
-            return T_place, T_carry, q_carry
+            return T_place, T_carry, q_carry, deg
     return None
 
 
@@ -105,9 +113,11 @@ def place_aside(scene, obj, pick_z: float, obstacles_world: np.ndarray | None = 
     height ``pick_z``) down on the first free (see :func:`free_slots`; ``taken``: slots used
     before), reachable slot outside the workspace.
 
-    Motion: straight up to the carry height, joint space to above the slot, straight down until the
+    Motion: straight up to the carry height, a straight line at that height to above the slot (joint
+    space, slowly, where the line has no IK solution), straight down until the
     hand is a gap (:data:`PLACE_GAPS_M`) above its pick height, open fully, straight up. Returns a JSON-able dict:
-    ``placed`` (the object ends on the table outside the workspace, not in the hand), ``slot_xy``,
+    ``placed`` (the object ends on the table outside the workspace, within :data:`PLACE_TOL_M` of
+    the slot), ``slot_xy``,
     ``yaw_deg`` of the carry, ``object_xy`` / ``object_rise_m`` where it ended (simulator state, read
     for the record only), ``reason`` when it was not placed."""
     import pybullet as p
@@ -126,14 +136,20 @@ def place_aside(scene, obj, pick_z: float, obstacles_world: np.ndarray | None = 
     if chosen is None:
         info["reason"] = "no free slot the arm can reach with the object"
         return info
-    xy, (T_place, T_carry, q_carry) = chosen
+    xy, (T_place, T_carry, q_carry, yaw) = chosen
     info["slot_xy"] = [round(float(v), 3) for v in xy]
+    info["yaw_deg"] = yaw
     z0 = float(p.getBasePositionAndOrientation(obj.body_id, physicsClientId=world.client)[0][2])
     up = np.array(T_now)
     up[2, 3] = T_carry[2, 3]
-    robot.move_to(up, max_time_s=2.0, linear=True, speed_m_s=0.2)
-    robot.move_joints(q_carry, max_time_s=4.0, speed_rad_s=1.0)
-    robot.move_to(T_place, max_time_s=3.0, linear=True, speed_m_s=0.15)
+    robot.move_to(up, max_time_s=2.0, linear=True, speed_m_s=0.15)
+    # carried in a straight line at carry height (a joint-space swing flings a heavy can out of
+    # a fingertip grasp); joint space, slowly, only where the line has no IK solution
+    dist = float(np.linalg.norm(T_carry[:3, 3] - up[:3, 3]))
+    if not robot.move_to(T_carry, max_time_s=dist / CARRY_SPEED_M_S + 1.5, linear=True, speed_m_s=CARRY_SPEED_M_S):
+        robot.move_joints(q_carry, max_time_s=6.0, speed_rad_s=0.5)
+        info["carry"] = "joint space"
+    robot.move_to(T_place, max_time_s=3.0, linear=True, speed_m_s=0.1)
     robot.open_gripper(GRIPPER_MAX_WIDTH_M, max_time_s=0.5)
     for _ in range(robot.steps_for(0.25)):
         p.stepSimulation(physicsClientId=world.client)
@@ -141,12 +157,24 @@ def place_aside(scene, obj, pick_z: float, obstacles_world: np.ndarray | None = 
     pos = np.asarray(p.getBasePositionAndOrientation(obj.body_id, physicsClientId=world.client)[0])
     (x0, x1), (y0, y1) = world.workspace_xy
     outside = not (x0 <= pos[0] <= x1 and y0 <= pos[1] <= y1)
+    at_slot = float(np.linalg.norm(pos[:2] - np.asarray(xy))) <= PLACE_TOL_M
+    on_table = table_z - 0.02 < pos[2] < table_z + 0.3
     info["object_xy"] = [round(float(v), 3) for v in pos[:2]]
     info["object_rise_m"] = round(float(pos[2] - z0), 4)
-    info["placed"] = bool(outside and pos[2] < table_z + 0.3)
+    info["placed"] = bool(outside and at_slot and on_table)
     if not info["placed"]:
-        info["reason"] = "the object ended inside the workspace" if not outside else "the object did not come down"
+        info["reason"] = ("the object ended inside the workspace" if not outside else
+                          "the object fell off the table" if pos[2] <= table_z - 0.02 else
+                          "the object did not come down" if not on_table else "the object was dropped on the way")
     return info
+
+
+def on_table(scene, obj, margin_m: float = 0.05) -> bool:
+    """The object's base is no lower than ``margin_m`` below the table top (it has not fallen off)."""
+    import pybullet as p
+
+    z = p.getBasePositionAndOrientation(obj.body_id, physicsClientId=scene.world.client)[0][2]
+    return bool(z > scene.world.table_z - margin_m)
 
 
 def retreat(scene, lower_m: float = 0.0) -> None:
