@@ -206,3 +206,24 @@ def test_two_action_episode_end_to_end():
     else:
         assert first["kind"] == "grasp_target" and first["grasp"] == one["grasp"]
     assert two["success"] == (two["actions"][-1]["kind"] == "grasp_target" and two["actions"][-1]["success"])
+
+
+def test_resume_refuses_another_action_budget(tmp_path):
+    import dataclasses
+
+    from affordgrasp.bench.runner import run_benchmark
+
+    specs = protocol_specs(["graspnet"], ["cup"], ["single"], runs=2)
+    run_benchmark(specs, tmp_path, episode_fn="bench_fake:run_episode", progress=False)
+    more = [dataclasses.replace(s, max_actions=3) for s in specs]
+    with pytest.raises(InputError, match="--max-actions 1"):
+        run_benchmark(more, tmp_path, resume=True, episode_fn="bench_fake:run_episode", progress=False)
+    # the same budget resumes (nothing left to run)
+    run_benchmark(specs, tmp_path, resume=True, episode_fn="bench_fake:run_episode", progress=False)
+
+
+def test_cli_refuses_a_budget_below_one(tmp_path):
+    from affordgrasp.cli import main
+
+    assert main(["bench", "--max-actions", "0", "--out", str(tmp_path)]) == 2
+    assert main(["demo", "--max-actions", "0", "--out", str(tmp_path)]) == 2
