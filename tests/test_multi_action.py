@@ -72,6 +72,33 @@ def test_neighbours_from_oracle_instance_masks_leave_out_the_target():
     assert "oracle" in source
 
 
+def test_neighbours_from_another_grounder_are_the_labels_it_can_ground():
+    from affordgrasp.errors import GroundingError
+    from affordgrasp.types import Affordance, Grounding
+
+    bowl = np.zeros((6, 8), bool)
+    bowl[0:2, 5:8] = True
+
+    class _Grounder:
+        def ground(self, observation, affordance, context=None):
+            if affordance.object != "bowl":
+                raise GroundingError(f"{affordance.object} not found")
+            return Grounding(Grounding.box_from_mask(bowl), bowl, bowl)
+
+    class _Pipe:
+        class config:
+            grounder = "hf"
+
+        grounder = _Grounder()
+
+    target = np.zeros((6, 8), bool)
+    target[3:5, 1:3] = True
+    aff = Affordance("drink", "wine glass", "stem", "hold")
+    neigh, source = neighbour_masks(_Pipe(), None, ["bowl", "knife", "wine glass"], aff, target, None)
+    assert [n["object"] for n in neigh] == ["bowl"] and neigh[0]["instance"] is None
+    assert "grounder hf" in source
+
+
 # ---------------------------------------------------------------- exclusions
 def test_failed_grasp_excludes_its_neighbourhood_only():
     cfg = MultiConfig(exclude_dist_m=0.03, exclude_angle_deg=30.0)
