@@ -188,6 +188,10 @@ def test_report_gives_gsr_at_1_and_at_k_with_mean_actions():
     md = render_report(sm)
     assert "### GSR@1: clutter (sensor: clean)" in md and "### GSR@3: clutter (sensor: clean)" in md
     assert "### Mean number of actions: clutter" in md and "| ours (measured) | 0.25 | 0.25 |" in md
+    # the paper's one-shot rows stand beside GSR@1, not beside the within-K table
+    main_table = md.split("## Grasp success rate: clutter")[1].split("## Multi-action")[0]
+    at_1 = md.split("### GSR@1: clutter")[1].split("### GSR@3")[0]
+    assert "reported in the paper" not in main_table and "AffordGrasp (reported in the paper)" in at_1
 
 
 def test_one_shot_summary_has_no_multi_action_block():

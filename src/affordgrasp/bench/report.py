@@ -324,6 +324,31 @@ def _backends_line(summary: Mapping[str, Any]) -> str:
     return "; ".join(parts) if parts else "(no episode recorded its backends)"
 
 
+def _paper_rows(setting: str, objs: Sequence[str]) -> tuple[list[str], list[str]]:
+    """The paper's reported one-shot rows for ``objs`` (table lines) and their notes."""
+    lines, notes = [], []
+    ref = REPORTED_GSR.get(setting, {})
+    subset = [o for o in objs if o in PAPER_OBJECTS]
+    partial = len(subset) < len(PAPER_OBJECTS)
+    for m, row in ref.items():
+        vals = [_fmt(row.get(o)) for o in objs]
+        if partial:
+            shown = [row[o] for o in subset]
+            avg = f"{sum(shown) / len(shown):.2f}*" if shown else "-"
+        else:
+            avg = _fmt(REPORTED_AVG[setting][m])
+        lines.append(f"| {PAPER_NAMES[m]} (reported in the paper) | " + " | ".join(vals) + f" | {avg} |")
+    if ref:
+        notes.append(f"Rows marked \"reported in the paper\" are the AffordGrasp paper's numbers "
+                     f"({RUNS_PER_CELL} runs per cell, UR5 + Robotiq-85 in PyBullet), not measured here.")
+        if partial:
+            paper_avgs = ", ".join(f"{PAPER_NAMES[m]} {REPORTED_AVG[setting][m]:.2f}" for m in ref)
+            notes.append(f"\\* mean of the paper's values for the objects shown; its 7-object avg: {paper_avgs}.")
+    else:
+        notes.append("The paper reports no simulation rows for this setting.")
+    return lines, notes
+
+
 def _gsr_table(summary: Mapping[str, Any], setting: str) -> list[str]:
     objs = summary["objects"]
     cols = objs + ["avg"]
@@ -345,26 +370,12 @@ def _gsr_table(summary: Mapping[str, Any], setting: str) -> list[str]:
         n_txt = str(n_cells.pop()) if len(n_cells) == 1 else f"{min(n_cells)}-{max(n_cells)}"
         notes.append(f"Measured: GSR = successes / executed episodes, {n_txt} episodes per cell; "
                      "avg = mean of the per-object GSRs shown.")
-    ref = REPORTED_GSR.get(setting, {})
-    subset = [o for o in objs if o in PAPER_OBJECTS]
-    partial = len(subset) < len(PAPER_OBJECTS)
-    for m, row in ref.items():
-        vals = [_fmt(row.get(o)) for o in objs]
-        if partial:
-            shown = [row[o] for o in subset]
-            avg = f"{sum(shown) / len(shown):.2f}*" if shown else "-"
-        else:
-            avg = _fmt(REPORTED_AVG[setting][m])
-        lines.append(f"| {PAPER_NAMES[m]} (reported in the paper) | " + " | ".join(vals) + f" | {avg} |")
-    if ref:
-        notes.append(f"Rows marked \"reported in the paper\" are the AffordGrasp paper's numbers "
-                     f"({RUNS_PER_CELL} runs per cell, UR5 + Robotiq-85 in PyBullet), not measured here.")
-        if partial:
-            paper_avgs = ", ".join(f"{PAPER_NAMES[m]} {REPORTED_AVG[setting][m]:.2f}" for m in ref)
-            notes.append(f"\\* mean of the paper's values for the objects shown; its 7-object avg: {paper_avgs}.")
-    else:
-        notes.append("The paper reports no simulation rows for this setting.")
-    return lines + [""] + notes
+    k = summary.get("max_actions", 1)
+    if k > 1:  # the paper's rows are one-shot: they stand beside GSR@1 (below), not beside GSR@K
+        notes.append(f"Success within {k} actions; the paper's one-shot rows are beside the GSR@1 table below.")
+        return lines + [""] + notes
+    paper, paper_notes = _paper_rows(setting, objs)
+    return lines + paper + [""] + notes + paper_notes
 
 
 def _multi_table(summary: Mapping[str, Any], setting: str, key: str, avg_key: str, fmt=_fmt) -> list[str]:
@@ -392,7 +403,9 @@ def _multi_section(summary: Mapping[str, Any]) -> list[str]:
     for st in summary["settings"]:
         if not any("multi_action" in (per.get(st) or {}) for per in summary["results"].values()):
             continue
+        paper, paper_notes = _paper_rows(st, summary["objects"])
         out += [f"### GSR@1: {st} (sensor: {sensor})", ""] + _multi_table(summary, st, "gsr_at_1", "avg_gsr_at_1")
+        out += paper + [""] + paper_notes
         out += ["", f"### GSR@{k}: {st} (sensor: {sensor})", ""]
         out += _multi_table(summary, st, "gsr_at_k", "avg_gsr_at_k")
         out += ["", f"### Mean number of actions: {st} (sensor: {sensor})", ""]
