@@ -111,7 +111,9 @@ class AntipodalConfig:
     max_stage2: batch size of the palm and approach-sweep check (best preliminary score first).
     min_survivors: batches stop once this many candidates passed every check.
     ik_checks: when ``context.extra["reachable"](T_camera_grasp) -> bool`` is given (a robot's IK),
-        the best grasps up to this many are checked and only the reachable ones are returned.
+        the best grasps up to this many are kept without the unreachable ones; they are checked in
+        score order until ``side_trigger`` are known reachable, the rest are returned unchecked
+        (``info["reach_deferred"]``) for the selector to check in its own order.
     nms_dist_m / nms_angle_deg: non-maximum suppression radius (centre) and angle (approach).
     enclosure_part_max_m: a part whose points lie below this height above the table (90th percentile)
         lies on the table, and the fingers are expected to reach down around it: candidates on it are
