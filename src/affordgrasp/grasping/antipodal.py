@@ -343,6 +343,14 @@ def upright_axis_frames(tgt: np.ndarray, g: np.ndarray, cfg: AntipodalConfig,
     axis_xy = np.median(flat, axis=0) + view * float(np.clip(0.5 * (a_hi - a_lo), 0.002, 0.015))
     stations = np.linspace(h_lo, h_hi, cfg.upright_stations)
     centres = axis_xy[None, :] + stations[:, None] * up[None, :]
+    return _side_frames_at(centres, dirs, g, cfg)
+
+
+def _side_frames_at(centres: np.ndarray, dirs: np.ndarray, g: np.ndarray, cfg: AntipodalConfig
+                    ) -> tuple[np.ndarray, np.ndarray]:
+    """For each horizontal direction of ``dirs`` and each of ``side_elevations_deg`` (outer loop:
+    directions), the frames at every centre: approach tilted down by the elevation, fingers closing
+    horizontally. (K, 3, 3) rotations, (K, 3) centres; empty arrays when there is none."""
     R_out, c_out = [], []
     for horiz in dirs:
         xdir = np.cross(g, horiz)
@@ -351,6 +359,8 @@ def upright_axis_frames(tgt: np.ndarray, g: np.ndarray, cfg: AntipodalConfig,
             zdir = np.cos(e) * horiz + np.sin(e) * g
             R_out.append(_frames(np.tile(zdir, (len(centres), 1)), np.tile(xdir, (len(centres), 1))))
             c_out.append(centres)
+    if not R_out:
+        return np.zeros((0, 3, 3)), np.zeros((0, 3))
     return np.concatenate(R_out), np.concatenate(c_out)
 
 
@@ -391,18 +401,7 @@ def side_frames(p: np.ndarray, n_p: np.ndarray, g: np.ndarray, dirs: np.ndarray,
     """Side frames at the seeds ``p`` (normals ``n_p``): for each horizontal direction of ``dirs``
     and each of ``side_elevations_deg``, fingers closing horizontally, the fingertip centre
     ``side_depth_m`` inside the surface. (K, 3, 3) rotations, (K, 3) centres."""
-    R_out, c_out = [], []
-    centre_side = p - cfg.side_depth_m * n_p
-    for horiz_dir in dirs:
-        xdir = np.cross(g, horiz_dir)
-        for elev in cfg.side_elevations_deg:
-            e = np.deg2rad(elev)
-            zdir = np.cos(e) * horiz_dir + np.sin(e) * g
-            R_out.append(_frames(np.tile(zdir, (len(p), 1)), np.tile(xdir, (len(p), 1))))
-            c_out.append(centre_side)
-    if not R_out:
-        return np.zeros((0, 3, 3)), np.zeros((0, 3))
-    return np.concatenate(R_out), np.concatenate(c_out)
+    return _side_frames_at(p - cfg.side_depth_m * n_p, dirs, g, cfg)
 
 
 def table_band(heights_m: np.ndarray, least_m: float, most_m: float) -> float:
