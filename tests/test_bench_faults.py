@@ -156,8 +156,10 @@ def test_ray_hanging_episode_times_out(tmp_path):
     pytest.importorskip("ray", reason="ray is not installed (pip install 'affordgrasp[ray]')")
     base = bench_fake.small_grid(runs=1)[:3]
     hung = base[1].key()
+    # a Ray worker's first task includes starting the worker and importing the package: seconds on
+    # a loaded 2-core machine, so the limit leaves room for that and still stops the hung episode
     run_benchmark(_with_options(base, hang_on=[hung]), tmp_path, workers=2, executor="ray", episode_fn=FN,
-                  progress=False, episode_timeout_s=3.0)
+                  progress=False, episode_timeout_s=15.0)
     recs = _by_key(tmp_path)
     assert sorted(recs) == sorted(s.key() for s in base)
     assert recs[hung]["failure"] == "timeout"
