@@ -7,7 +7,14 @@ import json
 import pytest
 
 from affordgrasp.bench.reference import REPORTED_AVG, REPORTED_GSR
-from affordgrasp.bench.report import render_report, summarise, summary_without_timings, write_report
+from affordgrasp.bench.report import (
+    bar_intervals,
+    render_report,
+    summarise,
+    summary_without_timings,
+    wilson_interval,
+    write_report,
+)
 from affordgrasp.bench.spec import PAPER_OBJECTS, EpisodeSpec, protocol_specs
 
 
@@ -88,6 +95,12 @@ def test_report_tables_and_plot(tmp_path):
     assert "seeds: 0-1" in md and "wall time: 12.5 s" in md and "affordgrasp bench --runs 2" in md
     png = paths["plot"].read_bytes()
     assert png[:8] == b"\x89PNG\r\n\x1a\n" and len(png) > 10_000
+    # the plot's error bars: each object's Wilson interval, the pooled one for the avg
+    cis = bar_intervals(c, list(PAPER_OBJECTS))
+    for o, ci in zip(PAPER_OBJECTS, cis):
+        n, k = c["objects"][o]["executed"], c["objects"][o]["successes"]
+        assert ci == wilson_interval(k, n) and ci[0] <= k / n <= ci[1]
+    assert cis[-1] == tuple(c["gsr_ci95"]) and cis[-1][0] <= c["avg_gsr"] <= cis[-1][1]
 
 
 def test_report_on_a_subset_marks_the_paper_average():

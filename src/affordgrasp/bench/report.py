@@ -507,9 +507,21 @@ def render_report(summary: Mapping[str, Any]) -> str:
 
 # ----------------------------------------------------------------------------- gsr.png
 
+def bar_intervals(cell: Mapping[str, Any], objects: Sequence[str]) -> list[tuple[float, float] | None]:
+    """Wilson 95 % interval of each plotted bar of one method x setting: per object from its
+    counts, then for the avg the pooled interval, which is the avg's when every object has as
+    many episodes (the protocol's grid; None otherwise, and for objects not run)."""
+    cis = [wilson_interval(cell["objects"][o]["successes"], cell["objects"][o]["executed"])
+           if o in cell["objects"] else None for o in objects]
+    pooled = cell.get("gsr_ci95")
+    same_n = len({c["executed"] for c in cell["objects"].values()}) == 1
+    cis.append(tuple(pooled) if pooled and same_n else None)
+    return cis
+
+
 def plot_gsr(summary: Mapping[str, Any], path: str | os.PathLike) -> Path:
-    """Grouped bars of measured GSR per object (and avg) per method, one subplot per setting;
-    the paper's reported AffordGrasp values as black diamonds."""
+    """Grouped bars of measured GSR per object (and avg) per method, one subplot per setting, each
+    with its Wilson 95 % interval; the paper's reported AffordGrasp values as black diamonds."""
     import matplotlib
     from matplotlib.figure import Figure  # no pyplot: renders with Agg, no global backend change
 
@@ -527,9 +539,14 @@ def plot_gsr(summary: Mapping[str, Any], path: str | os.PathLike) -> Path:
                 continue
             vals = [cell["objects"][o]["gsr"] if o in cell["objects"] else None for o in summary["objects"]]
             vals.append(cell["avg_gsr"])
+            cis = bar_intervals(cell, summary["objects"])
             xs = [j - 0.4 + width * (i + 0.5) for j in range(len(objs))]
-            ax.bar([x for x, v in zip(xs, vals) if v is not None], [v for v in vals if v is not None],
-                   width=width * 0.95, color=colours(i % 10), label=f"{m} (measured)")
+            keep = [k for k, v in enumerate(vals) if v is not None]
+            err = [[max(0.0, vals[k] - cis[k][0]) if cis[k] else 0.0 for k in keep],
+                   [max(0.0, cis[k][1] - vals[k]) if cis[k] else 0.0 for k in keep]]
+            ax.bar([xs[k] for k in keep], [vals[k] for k in keep], width=width * 0.95, color=colours(i % 10),
+                   label=f"{m} (measured)", yerr=err, error_kw={"elinewidth": 0.8, "capsize": 1.5,
+                                                                "ecolor": "0.25"})
         ref = REPORTED_GSR.get(st, {}).get("affordgrasp")
         if ref:
             pts = [(j, ref[o]) for j, o in enumerate(summary["objects"]) if o in ref]
@@ -544,7 +561,8 @@ def plot_gsr(summary: Mapping[str, Any], path: str | os.PathLike) -> Path:
         ax.set_ylabel("GSR")
         k = summary.get("max_actions", 1)
         what = f"GSR@{k} (within {k} actions)" if k > 1 else "grasp success rate"
-        ax.set_title(f"{st}: {what} per object (sensor: {summary.get('sensor') or 'clean'})")
+        ax.set_title(f"{st}: {what} per object (sensor: {summary.get('sensor') or 'clean'}; "
+                     f"lines: Wilson 95 % intervals)")
         ax.grid(axis="y", alpha=0.3)
         ax.legend(fontsize=8, loc="upper left", bbox_to_anchor=(1.01, 1.0))
     n = summary["episodes"]["executed"]
