@@ -58,17 +58,10 @@ def _pipeline(method: str, backends: dict[str, str], options: dict[str, Any]) ->
     return _PIPELINES[key]
 
 
-def run_episode(spec) -> dict[str, Any]:
-    """Run one episode described by an EpisodeSpec-like object (attributes method, setting, object,
-    seed, backends, options, sensor). Returns the JSON-serialisable episode record; the camera's
-    depth goes through the spec's sensor profile (``clean`` when it names none). A spec with
-    ``max_actions`` > 1 runs the multi-action episode (:mod:`affordgrasp.bench.multi`)."""
-    max_actions = int(getattr(spec, "max_actions", 1) or 1)
-    if max_actions > 1:
-        from .multi import run_multi_episode
-
-        return run_multi_episode(spec, max_actions)
-    from ..sim.execution import execute_grasp, make_reachable
+def start_episode(spec) -> tuple[dict[str, Any], Any, Any]:
+    """What every episode does first: the record's fixed fields, the method's pipeline, the
+    instruction and the seeded scene (its build timed as ``timings_ms["scene"]``). Returns
+    (record, pipeline, scene); the caller closes the scene."""
     from ..sim.scenes import make_scene
     from ..sim.world import WorldConfig
 
@@ -83,15 +76,30 @@ def run_episode(spec) -> dict[str, Any]:
                               "failure": None, "chosen_object": None, "chosen_part": None,
                               "backends": {}, "timings_ms": timings}
     pipe = _pipeline(method, backends, options)
-    cfg = pipe.config
-    record["backends"] = cfg.backends()
-    instr = episode_instruction(category, seed)
-    record["instruction"] = instr["instruction"]
+    record["backends"] = pipe.config.backends()
+    record["instruction"] = episode_instruction(category, seed)["instruction"]
     t0 = time.perf_counter()
     wcfg = WorldConfig(**{**dict(options.get("world") or {}), "sensor": sensor})
     scene = make_scene(setting, category, seed, config=wcfg)
     record["sensor"] = scene.world.camera.sensor.name
     timings["scene"] = (time.perf_counter() - t0) * 1e3
+    return record, pipe, scene
+
+
+def run_episode(spec) -> dict[str, Any]:
+    """Run one episode described by an EpisodeSpec-like object (attributes method, setting, object,
+    seed, backends, options, sensor). Returns the JSON-serialisable episode record; the camera's
+    depth goes through the spec's sensor profile (``clean`` when it names none). A spec with
+    ``max_actions`` > 1 runs the multi-action episode (:mod:`affordgrasp.bench.multi`)."""
+    max_actions = int(getattr(spec, "max_actions", 1) or 1)
+    if max_actions > 1:
+        from .multi import run_multi_episode
+
+        return run_multi_episode(spec, max_actions)
+    from ..sim.execution import execute_grasp, make_reachable
+
+    record, pipe, scene = start_episode(spec)
+    cfg, timings, method = pipe.config, record["timings_ms"], spec.method
     try:
         t0 = time.perf_counter()
         render = scene.render()
@@ -121,7 +129,7 @@ def run_episode(spec) -> dict[str, Any]:
         reachable = make_reachable(scene, obs.T_world_camera, observation=obs)
 
         try:
-            result = pipe.plan(obs, instr["instruction"], visible, grounding_context=grounding_context,
+            result = pipe.plan(obs, record["instruction"], visible, grounding_context=grounding_context,
                                reasoner=reasoner, extra={"reachable": reachable})
         except AffordGraspError as e:
             msg = str(e)

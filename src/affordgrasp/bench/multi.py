@@ -581,29 +581,10 @@ def run_multi_episode(spec, max_actions: int) -> dict[str, Any]:
     :func:`affordgrasp.bench.episode.run_episode` for the one-shot episode and the record)."""
     import traceback
 
-    from ..sim.scenes import make_scene
-    from ..sim.world import WorldConfig
-    from .episode import _pipeline, episode_instruction
+    from .episode import start_episode
 
-    method, setting, category, seed = spec.method, spec.setting, spec.object, int(spec.seed)
-    backends = dict(getattr(spec, "backends", None) or {})
-    options = dict(getattr(spec, "options", None) or {})
-    sensor = getattr(spec, "sensor", None) or "clean"
-    timings: dict[str, float] = {}
-    record: dict[str, Any] = {"method": method, "setting": setting, "object": category, "seed": seed,
-                              "sensor": sensor, "instruction": None, "success": False, "lifted": False,
-                              "on_part": False, "failure": None, "chosen_object": None, "chosen_part": None,
-                              "backends": {}, "timings_ms": timings}
-    pipe = _pipeline(method, backends, options)
-    cfg = pipe.config
-    record["backends"] = cfg.backends()
-    instr = episode_instruction(category, seed)
-    record["instruction"] = instr["instruction"]
-    t0 = time.perf_counter()
-    scene = make_scene(setting, category, seed, config=WorldConfig(**{**dict(options.get("world") or {}),
-                                                                      "sensor": sensor}))
-    record["sensor"] = scene.world.camera.sensor.name
-    timings["scene"] = (time.perf_counter() - t0) * 1e3
+    record, pipe, scene = start_episode(spec)
+    cfg, method = pipe.config, spec.method
     try:
         reasoner = None
         if cfg.use_reasoner and cfg.reasoner == "oracle":
@@ -613,7 +594,7 @@ def run_multi_episode(spec, max_actions: int) -> dict[str, Any]:
         render = scene.render()  # the labels in view of the first frame, as the one-shot record has them
         record["candidates"] = sorted({render.labels[i] for i in np.unique(render.instance_mask)
                                        if i in render.labels})
-        out = multi_action_loop(scene, pipe, instr["instruction"], max_actions, reasoner=reasoner,
+        out = multi_action_loop(scene, pipe, record["instruction"], max_actions, reasoner=reasoner,
                                 oracle_grounding=cfg.use_reasoner and cfg.grounder == "oracle")
         return multi_record(record, out, max_actions, method)
     except AffordGraspError as e:
