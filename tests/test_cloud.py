@@ -150,3 +150,17 @@ def test_smooth_depth_takes_off_pixel_noise_but_keeps_steps():
     # the 5 cm step stays a step: no pixel ends up between the two surfaces
     assert not ((out > 0.465) & (out < 0.485)).any()
     np.testing.assert_array_equal(smooth_depth(z, 0), z)
+
+
+@pytest.mark.parametrize("size", [1, 3, 5, 7, 9, 15])
+def test_window_extreme_matches_scipy_nearest_filters(size):
+    from scipy.ndimage import maximum_filter, minimum_filter
+
+    from affordgrasp.cloud import window_extreme
+
+    rng = np.random.default_rng(size)
+    for shape in [(1, 1), (2, 9), (7, 3), (40, 57)]:
+        z = rng.random(shape).astype(np.float32)
+        z[rng.random(shape) < 0.2] = 0.0
+        assert np.array_equal(window_extreme(z, size, np.minimum), minimum_filter(z, size=size, mode="nearest"))
+        assert np.array_equal(window_extreme(z, size, np.maximum), maximum_filter(z, size=size, mode="nearest"))

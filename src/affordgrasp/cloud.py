@@ -171,6 +171,33 @@ class DepthCleaning:
                 raise ConfigError(f"DepthCleaning.{name} must be > 0 metres")
 
 
+def window_extreme(a: np.ndarray, size: int, op=np.minimum) -> np.ndarray:
+    """The minimum (``op=np.minimum``) or maximum (``np.maximum``) of every ``size`` x ``size``
+    window of a 2-D array, edges replicated: the values of scipy's ``minimum_filter`` /
+    ``maximum_filter`` with ``mode="nearest"`` (the same elements compared, so the same result), by
+    doubling shifted slices (windows of 2, 4, 8 ... elements, the last two overlapping) along each
+    axis in turn, a few array operations instead of a pass per window element."""
+    out = np.asarray(a)
+    r = int(size) // 2
+    if r == 0:
+        return out.copy()
+    for axis in (0, 1):
+        n = out.shape[axis]
+        pad = [(r, r) if ax == axis else (0, 0) for ax in range(2)]
+        m = np.pad(out, pad, mode="edge")
+        k = 1
+        while 2 * k <= size:  # m[i] = op over the k elements from i
+            L = m.shape[axis] - k
+            m = op(_slice(m, 0, L, axis), _slice(m, k, L, axis))
+            k *= 2
+        out = op(_slice(m, 0, n, axis), _slice(m, size - k, n, axis)) if size > k else _slice(m, 0, n, axis)
+    return out
+
+
+def _slice(a: np.ndarray, start: int, length: int, axis: int) -> np.ndarray:
+    return a[start:start + length] if axis == 0 else a[:, start:start + length]
+
+
 def cleaning_applies(depth_m: np.ndarray, config: DepthCleaning | None = None) -> bool:
     """Whether :func:`clean_depth` with ``config`` would clean this image (see ``DepthCleaning.enabled``)."""
     cfg = config or DepthCleaning()
@@ -201,7 +228,6 @@ def clean_depth(depth_m: np.ndarray, config: DepthCleaning | None = None,
     dropped = np.zeros(z.shape, bool)
     if not cleaning_applies(z, cfg) or not valid.any():
         return z, dropped
-    from scipy.ndimage import maximum_filter, minimum_filter
     H, W = z.shape
     v0, v1, u0, u1 = (0, H, 0, W) if roi is None else (max(0, int(roi[0])), min(H, int(roi[1])),
                                                         max(0, int(roi[2])), min(W, int(roi[3])))
@@ -213,8 +239,8 @@ def clean_depth(depth_m: np.ndarray, config: DepthCleaning | None = None,
     tol_m = max(cfg.surface_tol_m, cfg.noise_tol * sigma)
     flying_m = max(cfg.flying_m, cfg.noise_flying * sigma)
     big = np.float32(1e3)
-    fg = minimum_filter(np.where(valid_s, zs, big), size=cfg.window_px, mode="nearest")
-    bg = maximum_filter(zs, size=cfg.window_px, mode="nearest")  # holes are 0: never the maximum of a valid window
+    fg = window_extreme(np.where(valid_s, zs, big), cfg.window_px, np.minimum)
+    bg = window_extreme(zs, cfg.window_px, np.maximum)  # holes are 0: never the maximum of a valid window
     jump = (bg - fg) > jump_m
     between = jump & (zs - fg > tol_m) & (bg - zs > tol_m)
     # flying pixels: valid neighbours (8-neighbourhood) exist but at most one agrees within flying_m
@@ -222,13 +248,19 @@ def clean_depth(depth_m: np.ndarray, config: DepthCleaning | None = None,
     pad = np.pad(zs, 1, mode="constant")
     n_valid = np.zeros(zs.shape, np.int8)
     n_agree = np.zeros(zs.shape, np.int8)
+    diff = np.empty(zs.shape, np.float32)
+    agree = np.empty(zs.shape, bool)
     for dy in (-1, 0, 1):
         for dx in (-1, 0, 1):
             if dx or dy:
                 nb = pad[1 + dy:1 + dy + h, 1 + dx:1 + dx + w]
                 nv = nb > 0
                 n_valid += nv
-                n_agree += nv & (np.abs(nb - zs) < flying_m)
+                np.subtract(nb, zs, out=diff)
+                np.abs(diff, out=diff)
+                np.less(diff, flying_m, out=agree)
+                agree &= nv
+                n_agree += agree
     flying = (n_valid >= 3) & (n_agree <= 1)
     drop_s = valid_s & (between | flying)
     if keep is not None:
@@ -298,15 +330,18 @@ def complete_mask_depth(depth_m: np.ndarray, mask: np.ndarray, context: np.ndarr
     z = np.asarray(depth_m, dtype=np.float32)
     m = np.asarray(mask, bool)
     filled = np.zeros(z.shape, bool)
-    valid = np.isfinite(z) & (z > 0)
-    if not m.any() or (valid & m).sum() < min_own_fraction * m.sum():
+    rows, cols = np.flatnonzero(m.any(axis=1)), np.flatnonzero(m.any(axis=0))
+    if len(rows) == 0:
         return z, filled
-    ctx = m if context is None else (np.asarray(context, bool) | m)
-    vs, us = np.nonzero(m)
+    # everything below looks at the mask's box grown by the ring only
     H, W = z.shape
-    v0, v1 = max(0, vs.min() - ring_px), min(H, vs.max() + ring_px + 1)
-    u0, u1 = max(0, us.min() - ring_px), min(W, us.max() + ring_px + 1)
-    ms, zs, oks = m[v0:v1, u0:u1], z[v0:v1, u0:u1], (valid & ctx)[v0:v1, u0:u1]
+    v0, v1 = max(0, rows[0] - ring_px), min(H, rows[-1] + ring_px + 1)
+    u0, u1 = max(0, cols[0] - ring_px), min(W, cols[-1] + ring_px + 1)
+    ms, zs = m[v0:v1, u0:u1], z[v0:v1, u0:u1]
+    valid = np.isfinite(zs) & (zs > 0)
+    if (valid & ms).sum() < min_own_fraction * ms.sum():
+        return z, filled
+    oks = valid & (ms if context is None else (np.asarray(context, bool)[v0:v1, u0:u1] | ms))
     ring = binary_dilation(ms, iterations=int(ring_px)) & oks
     if ring.sum() < min_support:
         return z, filled

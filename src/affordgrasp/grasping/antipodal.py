@@ -496,7 +496,10 @@ class AntipodalGenerator:
             scene = target
         lo = tgt.min(axis=0) - cfg.scene_crop_m
         hi = tgt.max(axis=0) + cfg.scene_crop_m
-        scene = scene[np.all((scene >= lo) & (scene <= hi), axis=1)]
+        inside = (scene[:, 0] >= lo[0]) & (scene[:, 0] <= hi[0])
+        for k in (1, 2):
+            inside &= (scene[:, k] >= lo[k]) & (scene[:, k] <= hi[k])
+        scene = scene[inside]
         noisy, low_target = False, np.zeros((0, 3))
         encl_pts = None  # the points of a part lying on the table (see enclosure_part_max_m)
         table_z = context.extra.get("table_z_world") if isinstance(context.extra, dict) else None
