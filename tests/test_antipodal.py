@@ -216,3 +216,32 @@ def test_occlusion_fill_extends_other_objects_along_the_ray():
     assert len(fill_occluded(scene, own, 0.0, 0.005, 0.005)) == len(scene)
     with pytest.raises(ConfigError):
         AntipodalGenerator(occlusion_fill_m=-0.01)
+
+
+def test_local_pairs_matches_a_brute_force_per_candidate_search():
+    """The grouped search finds exactly the (candidate, point) pairs of a per-candidate brute force,
+    with the same local coordinates, whatever the cell size of its groups."""
+    from scipy.spatial import cKDTree
+    from scipy.spatial.transform import Rotation
+
+    from affordgrasp.grasping.collision import local_pairs
+
+    rng = np.random.default_rng(3)
+    pts = rng.uniform(-0.1, 0.1, size=(3000, 3))
+    C = 60
+    R = Rotation.random(C, random_state=4).as_matrix()
+    centres = rng.uniform(-0.05, 0.05, size=(C, 3))
+    probe_z, radius, y_max, z_lo, z_hi = -0.02, 0.05, 0.012, -0.05, 0.01
+    want = set()
+    for k in range(C):
+        d = pts - centres[k]
+        loc = np.stack([d[:, 0] * R[k, 0, j] + d[:, 1] * R[k, 1, j] + d[:, 2] * R[k, 2, j] for j in range(3)], axis=1)
+        ok = ((np.abs(loc[:, 1]) < y_max) & (loc[:, 2] > z_lo) & (loc[:, 2] < z_hi)
+              & (loc[:, 0] ** 2 + loc[:, 1] ** 2 + (loc[:, 2] - probe_z) ** 2 <= radius ** 2))
+        want |= {(k, int(i), tuple(loc[i])) for i in np.flatnonzero(ok)}
+    assert len(want) > 100
+    tree = cKDTree(pts)
+    for cell in (0.005, 0.02, 0.2):
+        cand, idx, loc = local_pairs(tree, pts, R, centres, probe_z, radius, y_max, z_lo, z_hi, cell_m=cell)
+        got = {(int(c), int(i), tuple(v)) for c, i, v in zip(cand, idx, loc)}
+        assert got == want

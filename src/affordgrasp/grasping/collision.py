@@ -77,16 +77,19 @@ def local_pairs(tree: cKDTree, pts: np.ndarray, R: np.ndarray, centres: np.ndarr
 
     Candidates come in families around nearby centres (the approach angles about a pair's closing
     axis, the closing angles and depths at a seed, the side azimuths): they are grouped by the
-    ``cell_m`` cube their centre falls in, the scene is queried and gathered once per group (the
-    points within ``radius_m + |probe_z_m|`` + the group's spread of its mean centre hold every
-    point within ``radius_m`` of each member's probe) and a group is brought into its members'
-    frames at once.
+    ``cell_m`` cube their probe falls in, the scene is queried and gathered once per group (the
+    points within ``radius_m`` + the group's spread of its mean probe hold every point within
+    ``radius_m`` of each member's probe) and a group is brought into its members' frames at once.
+    Every caller only counts or takes extremes per candidate, so the grouping (the order of the
+    pairs) does not matter; each pair's local coordinates are computed the same way whatever the
+    group.
     """
     C = len(centres)
     empty = (np.zeros(0, np.int64), np.zeros(0, np.int64), np.zeros((0, 3)))
     if C == 0:
         return empty
-    key = np.floor(centres / cell_m).astype(np.int64)
+    probes = centres + probe_z_m * R[:, :, 2]
+    key = np.floor(probes / cell_m).astype(np.int64)
     key -= key.min(axis=0)
     span = key.max(axis=0) + 1
     # one integer per cell, ordered as the (x, y, z) cell rows are
@@ -95,12 +98,12 @@ def local_pairs(tree: cKDTree, pts: np.ndarray, R: np.ndarray, centres: np.ndarr
     n_groups = int(inverse.max()) + 1
     count = np.bincount(inverse, minlength=n_groups)
     mean = np.zeros((n_groups, 3))
-    np.add.at(mean, inverse, centres)
+    np.add.at(mean, inverse, probes)
     mean /= count[:, None]
-    spread = float(np.max(np.linalg.norm(centres - mean[inverse], axis=1)))
+    spread = float(np.max(np.linalg.norm(probes - mean[inverse], axis=1)))
     members = np.argsort(inverse, kind="stable")
     starts = np.r_[0, np.cumsum(count)]
-    pairs = cKDTree(mean).sparse_distance_matrix(tree, radius_m + abs(probe_z_m) + spread + 1e-9,
+    pairs = cKDTree(mean).sparse_distance_matrix(tree, radius_m + spread + 1e-9,
                                                  output_type="ndarray")
     if len(pairs) == 0:
         return empty
