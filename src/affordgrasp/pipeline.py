@@ -307,6 +307,25 @@ def scene_cloud_without_support(points_cam: np.ndarray, T_world_camera: np.ndarr
     return pts
 
 
+@dataclass
+class _Clouds:
+    """What the cloud stage of :meth:`Pipeline.plan` hands to the generator and the selector."""
+
+    observation: Observation  # the input with the cleaned (float32) depth
+    T_support: np.ndarray | None  # world-like frame: the camera pose, or the fitted table's frame
+    support_source: str
+    support: SupportPlane | None
+    dropped: np.ndarray  # (H, W) bool: mixed / flying pixels dropped
+    filled: np.ndarray  # (H, W) bool: part pixels whose depth was filled
+    snap: int  # pixels the masks were grown by
+    obj_mask: np.ndarray | None  # snapped masks (None without grounding)
+    part_mask: np.ndarray | None
+    scene_pts: np.ndarray
+    object_pts: np.ndarray | None
+    part_pts: np.ndarray | None
+    target_pts: np.ndarray | None
+
+
 class Pipeline:
     """Runs the stages of one configuration; backends are built once and reused."""
 
@@ -385,34 +404,10 @@ class Pipeline:
         lo, hi = pts.min(axis=0) - grow, pts.max(axis=0) + grow
         return _box_window(lo, hi, K, depth.shape), lo, hi
 
-    def plan(self, observation: Observation, instruction: str, candidates: Sequence[str] | None = None,
-             grounding_context: dict[str, Any] | None = None, reasoner=None, grounder=None,
-             extra: dict[str, Any] | None = None) -> PlanResult:
-        """Run the pipeline on one observation.
-
-        ``reasoner`` / ``grounder`` override the configured instances (the
-        simulator's oracle backends are per-episode). ``extra`` reaches the
-        generator and selector through ``GraspContext.extra`` (e.g. a
-        reachability callback).
-        """
+    def _clouds(self, observation: Observation, grounding: Grounding | None) -> _Clouds:
+        """The cloud stage: the sensor depth cleaned, "up" and the table, the masks snapped to the
+        depth edges, and the scene, object, part and target clouds (camera frame)."""
         cfg = self.config
-        timings: dict[str, float] = {}
-        observation.validate()
-        affordance: Affordance | None = None
-        grounding: Grounding | None = None
-        backends = cfg.backends()
-        t0 = time.perf_counter()
-        if cfg.use_reasoner:
-            if not instruction or not instruction.strip():
-                raise InputError("the instruction is empty")
-            r = reasoner or self.reasoner
-            affordance = r.reason(instruction, observation.rgb, candidates)
-            timings["reason"] = (time.perf_counter() - t0) * 1e3
-            t0 = time.perf_counter()
-            g = grounder or self.grounder
-            grounding = g.ground(observation, affordance, grounding_context)
-            timings["ground"] = (time.perf_counter() - t0) * 1e3
-        t0 = time.perf_counter()
         depth, dropped, filled, support = self._sensor_depth(observation, grounding)
         cloud_obs = copy.copy(observation)  # validated above; only the (float32) depth differs
         cloud_obs.depth_m = depth
@@ -422,7 +417,7 @@ class Pipeline:
         support_source = "camera_pose" if T_support is not None else "none"
         if T_support is None and cfg.estimate_support and support is not None:
             T_support, support_source = support.T_support_camera(), "plane_fit"
-        snap = 0
+        snap, obj_mask, part_mask = 0, None, None
         window = None  # the pixels back-projected: the whole image, or the scene the generator uses
         if grounding is not None:
             snap = cfg.mask_snap_px
@@ -452,20 +447,52 @@ class Pipeline:
             target_pts = object_pts
         else:
             target_pts = part_pts
+        return _Clouds(cloud_obs, T_support, support_source, support, dropped, filled, snap, obj_mask, part_mask,
+                       scene_pts, object_pts, part_pts, target_pts)
+
+    def plan(self, observation: Observation, instruction: str, candidates: Sequence[str] | None = None,
+             grounding_context: dict[str, Any] | None = None, reasoner=None, grounder=None,
+             extra: dict[str, Any] | None = None) -> PlanResult:
+        """Run the pipeline on one observation.
+
+        ``reasoner`` / ``grounder`` override the configured instances (the
+        simulator's oracle backends are per-episode). ``extra`` reaches the
+        generator and selector through ``GraspContext.extra`` (e.g. a
+        reachability callback).
+        """
+        cfg = self.config
+        timings: dict[str, float] = {}
+        observation.validate()
+        affordance: Affordance | None = None
+        grounding: Grounding | None = None
+        backends = cfg.backends()
+        t0 = time.perf_counter()
+        if cfg.use_reasoner:
+            if not instruction or not instruction.strip():
+                raise InputError("the instruction is empty")
+            r = reasoner or self.reasoner
+            affordance = r.reason(instruction, observation.rgb, candidates)
+            timings["reason"] = (time.perf_counter() - t0) * 1e3
+            t0 = time.perf_counter()
+            g = grounder or self.grounder
+            grounding = g.ground(observation, affordance, grounding_context)
+            timings["ground"] = (time.perf_counter() - t0) * 1e3
+        t0 = time.perf_counter()
+        cl = self._clouds(observation, grounding)
         timings["cloud"] = (time.perf_counter() - t0) * 1e3
 
         def _result(grasps: Grasps, failure: str | None, message: str, n: int = 0) -> PlanResult:
             return PlanResult(affordance, grounding, grasps, timings, observation, backends, failure, message, n,
-                              support_source, support, int(dropped.sum()), int(filled.sum()))
+                              cl.support_source, cl.support, int(cl.dropped.sum()), int(cl.filled.sum()))
 
-        if grounding is not None and cfg.cloud == "part" and len(part_pts) == 0:
+        if grounding is not None and cfg.cloud == "part" and len(cl.part_pts) == 0:
             return _result(Grasps.empty(), "no_part",
                            f"the part '{affordance.part}' of the {affordance.object} has no valid depth in view")
-        if target_pts is None or len(target_pts) == 0:
+        if cl.target_pts is None or len(cl.target_pts) == 0:
             return _result(Grasps.empty(), "no_object", "the target cloud is empty (the mask covers no valid depth)")
-        context = GraspContext(points_cam=target_pts, scene_points_cam=scene_pts,
-                               T_world_camera=T_support, object_points_cam=object_pts,
-                               part_points_cam=part_pts,
+        context = GraspContext(points_cam=cl.target_pts, scene_points_cam=cl.scene_pts,
+                               T_world_camera=cl.T_support, object_points_cam=cl.object_pts,
+                               part_points_cam=cl.part_pts,
                                extra={"instruction": instruction, **(extra or {})})
         t0 = time.perf_counter()
         grasps = self.generator.propose(context)
@@ -475,9 +502,9 @@ class Pipeline:
             return _result(grasps, "no_grasp", "no grasp found: " + str(grasps.info.get("reason", "none proposed")))
         t0 = time.perf_counter()
         sel_grounding = grounding
-        if grounding is not None and snap:
-            sel_grounding = replace(grounding, object_mask=obj_mask, part_mask=part_mask)
-        ranked = self.selector.select(grasps, sel_grounding, cloud_obs, context)
+        if grounding is not None and cl.snap:
+            sel_grounding = replace(grounding, object_mask=cl.obj_mask, part_mask=cl.part_mask)
+        ranked = self.selector.select(grasps, sel_grounding, cl.observation, context)
         timings["select"] = (time.perf_counter() - t0) * 1e3
         if len(ranked) == 0:
             return _result(ranked, "no_grasp", "no grasp survived selection: "
