@@ -14,7 +14,8 @@ import sys
 
 from .errors import AffordGraspError
 
-COMMANDS = ["objects", "scene", "reason", "plan", "demo", "bench", "serve", "perf", "train-grounder", "eval-grounder"]
+COMMANDS = ["objects", "backends", "scene", "reason", "plan", "demo", "bench", "serve", "perf", "train-grounder",
+            "eval-grounder"]
 
 
 def _load(name: str):

@@ -41,10 +41,9 @@ def _pipeline(method: str, backends: dict[str, str], options: dict[str, Any]) ->
     if key not in _PIPELINES:
         overrides = {k: backends.get(k) for k in ("reasoner", "grounder", "grasp", "selector")
                      if backends.get(k) and backends.get(k) != "none"}
-        if options.get("grasp_options"):
-            overrides["grasp_options"] = options["grasp_options"]
-        if options.get("selector_options"):
-            overrides["selector_options"] = options["selector_options"]
+        for stage in ("reasoner", "grounder", "grasp", "selector"):  # `bench --set STAGE.KEY=VALUE`
+            if options.get(f"{stage}_options"):
+                overrides[f"{stage}_options"] = options[f"{stage}_options"]
         # any other PipelineConfig field (depth_cleaning, mask_snap_px, ...) for ablations
         overrides.update(options.get("pipeline_options") or {})
         cfg = PipelineConfig.for_method(method, **overrides)

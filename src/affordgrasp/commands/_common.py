@@ -29,6 +29,34 @@ def add_backend_arguments(p: argparse.ArgumentParser, reasoner: str | None = "kn
     g.add_argument("--detector-model", default=None,
                    help="transformers grounder: local directory (or hub id) of Grounding DINO / OWLv2")
     g.add_argument("--sam-model", default=None, help="transformers grounder: local directory (or hub id) of SAM")
+    add_set_argument(g)
+
+
+def add_set_argument(p) -> None:
+    """``--set STAGE.KEY=VALUE`` (repeatable): any option of any backend, or of the pipeline."""
+    p.add_argument("--set", action="append", default=None, metavar="STAGE.KEY=VALUE", dest="set_options",
+                   help="a backend option, e.g. --set grasp.friction_mu=0.5 or --set pipeline.mask_snap_px=4 "
+                        "(repeatable; values are JSON; `affordgrasp backends` lists every option with its "
+                        "default and meaning)")
+
+
+def checked_settings(args, backends: dict) -> dict:
+    """The ``--set`` settings of ``args`` checked against the chosen backends (one-line errors)."""
+    from ..options import check_settings, parse_settings
+
+    return check_settings(parse_settings(getattr(args, "set_options", None)), backends)
+
+
+def pipeline_keywords(args, backends: dict) -> dict:
+    """:meth:`PipelineConfig.for_method` keywords from the backend flags and ``--set``: the
+    per-stage options (the dedicated flags first, ``--set`` over them) and pipeline fields."""
+    from ..options import pipeline_overrides
+
+    kw = pipeline_overrides(checked_settings(args, backends))
+    for stage, opts in (("reasoner", reasoner_options(args)), ("grounder", grounder_options(args))):
+        if opts:
+            kw[f"{stage}_options"] = {**opts, **kw.get(f"{stage}_options", {})}
+    return kw
 
 
 def reasoner_options(args) -> dict:

@@ -6,7 +6,7 @@ import sys
 import time
 
 from ..errors import InputError
-from ._common import add_sensor_argument, sensor_name, split_list
+from ._common import add_sensor_argument, add_set_argument, checked_settings, sensor_name, split_list
 
 HELP = "run the simulation benchmark (methods x settings x objects x seeds) and write its report"
 DESCRIPTION = (
@@ -29,11 +29,17 @@ def add_arguments(p) -> None:
     p.add_argument("--settings", default=",".join(SETTINGS), help="comma-separated: single, clutter")
     p.add_argument("--runs", type=int, default=DEFAULT_RUNS, help="seeds per method x setting x object")
     p.add_argument("--seed-offset", type=int, default=0, help="first seed")
-    p.add_argument("--reasoner", default="knowledge", choices=registry.names("reasoner"))
-    p.add_argument("--grounder", default="oracle", choices=registry.names("grounder"))
-    p.add_argument("--grasp", default="antipodal", choices=registry.names("grasp"))
+    p.add_argument("--reasoner", default="knowledge", choices=registry.names("reasoner"),
+                   help="instruction -> object and part (knowledge: offline, shipped; oracle: the scene's "
+                        "target, an upper bound; openai: a VLM server)")
+    p.add_argument("--grounder", default="oracle", choices=registry.names("grounder"),
+                   help="object and part -> masks (oracle: the renderer's exact masks, the oracle tier; "
+                        "learned: the shipped RGB-D segmenter, the perceived tier)")
+    p.add_argument("--grasp", default="antipodal", choices=registry.names("grasp"),
+                   help="6-DoF grasp generator (antipodal: analytic; contact_graspnet: learned, extra [cgn])")
     p.add_argument("--selector", default=None, choices=registry.names("selector"),
                    help="override every method's own selector (default: each method's rule)")
+    add_set_argument(p)
     add_sensor_argument(p, default="realsense")
     p.add_argument("--max-actions", type=int, default=1, metavar="K",
                    help="physical actions per episode (default 1: the paper's one-shot protocol); with K > 1 "
@@ -67,12 +73,16 @@ def run(args) -> int:
         raise InputError("--episode-timeout must be >= 0 seconds (0 = no limit)")
     if isinstance(args.max_actions, bool) or args.max_actions < 1:
         raise InputError("--max-actions must be at least 1")
+    if any(k.startswith("selector.") for k in args.set_options or []) and not args.selector:
+        raise InputError("--set selector.*: give --selector too (each method has its own selector otherwise)")
+    options = {f"{stage}_options" if stage != "pipeline" else "pipeline_options": opts
+               for stage, opts in checked_settings(args, backends).items()}
     if args.quick:
-        specs = quick_specs(backends, sensor=sensor)
+        specs = quick_specs(backends, options, sensor=sensor)
     else:
         objects = [canonical_category(o) for o in split_list(args.objects) or []]
         specs = protocol_specs(split_list(args.methods), objects, split_list(args.settings), args.runs,
-                               args.seed_offset, backends, sensor=sensor, max_actions=args.max_actions)
+                               args.seed_offset, backends, options, sensor=sensor, max_actions=args.max_actions)
     t0 = time.perf_counter()
     argv = sys.argv[1:]
     command = "affordgrasp " + " ".join(argv) if argv[:1] == ["bench"] else "affordgrasp bench (called from Python)"

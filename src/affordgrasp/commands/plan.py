@@ -8,7 +8,7 @@ import sys
 from ..errors import InputError
 from ..io import load_observation, read_mask, write_plan_outputs
 from ..pipeline import METHODS, Pipeline, PipelineConfig
-from ._common import add_backend_arguments, grounder_options, reasoner_options, split_list
+from ._common import add_backend_arguments, pipeline_keywords, split_list
 
 HELP = "plan a task-oriented grasp from an RGB image, a depth image and camera intrinsics"
 DESCRIPTION = (
@@ -60,9 +60,10 @@ def run(args) -> int:
         raise InputError("the mask grounder needs --mask or --object-mask/--part-mask")
     if grounder == "oracle":
         raise InputError("the oracle grounder works only inside the simulator (use --mask or transformers)")
+    selector = args.selector or METHODS[args.method].get("selector")
+    backends = {"reasoner": args.reasoner, "grounder": grounder, "grasp": args.grasp, "selector": selector}
     cfg = PipelineConfig.for_method(args.method, reasoner=args.reasoner, grounder=grounder, grasp=args.grasp,
-                                    selector=args.selector, reasoner_options=reasoner_options(args),
-                                    grounder_options=grounder_options(args))
+                                    selector=args.selector, **pipeline_keywords(args, backends))
     pipe = Pipeline(cfg)
     result = pipe.plan(obs, args.instruction, split_list(args.objects), grounding_context=ctx)
     a = result.affordance

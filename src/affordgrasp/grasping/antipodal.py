@@ -62,6 +62,8 @@ class AntipodalConfig:
     open_margin_m: clearance on each side when the hand opens before the approach.
     target_voxel_m / scene_voxel_m: voxel edge for subsampling the clouds.
     palm_voxel_m: coarser voxel of the obstacle cloud for the palm / approach-sweep test.
+    max_target_points / max_scene_points: after the voxel grid, the target and obstacle clouds are
+        subsampled (seeded) to at most this many points.
     scene_crop_m: scene points farther than this from the target's bounding box are ignored.
     num_seeds: seed points sampled on the target cloud.
     pairs_per_seed: antipodal partners kept per seed.
@@ -454,6 +456,7 @@ class AntipodalGenerator:
     """
 
     name = "antipodal"
+    config_class = AntipodalConfig  # its options (see affordgrasp.options)
 
     def __init__(self, **config) -> None:
         known = {f.name for f in fields(AntipodalConfig)}

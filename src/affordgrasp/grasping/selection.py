@@ -127,6 +127,8 @@ class GridSelector:
 
     The cell with the most part-mask pixels is the goal; grasps are ranked by
     the pixel distance of their projected fingertip centre to that cell's centre.
+
+    cells: the grid has cells x cells cells (3: ThinkGrasp's).
     """
 
     name = "grid"
@@ -182,7 +184,15 @@ class PartContactSelector:
     then the first reachable one (``context.extra["reachable"](T_camera_grasp) ->
     bool``, at most ``max_reach_checks`` tries) goes first.
 
-    contact_tol_m: a contact counts as on the part within this distance of a part point.
+    contact_tol_m: a contact counts as on the part within this distance of a part point (metres).
+    min_distance_m: the distance to the part centroid is floored at this (metres).
+    min_clearance_m: grasps whose fingertip centre is closer than this to the object's other parts
+        are down-weighted (metres).
+    crowded_factor: the factor those grasps' blended score is multiplied by.
+    other_part_gap_m: object points farther than this from the part are the object's other parts (metres).
+    max_reach_checks: at most this many grasps are tried for reachability, best first.
+    pad_inset_m / pad_margin_m: the volume a finger pad sweeps as it closes reaches this far inside
+        the grasp width, and is this much wider than the finger across (metres).
     """
 
     name = "ours"
