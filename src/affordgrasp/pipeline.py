@@ -33,6 +33,7 @@ from .cloud import (
 )
 from .errors import ConfigError, GraspError, InputError
 from .grasping.base import GraspContext
+from .protocol import METHODS as PROTOCOL_METHODS
 from .types import GRIPPER_DEPTH_M, Affordance, Grasps, Grounding, Observation, transform_points
 
 CLOUD_SOURCES = ("part", "object", "scene")
@@ -50,6 +51,7 @@ METHODS: dict[str, dict[str, Any]] = {
     # gravity-torque term is used by every method that has an object cloud)
     "ours": {"cloud": "part", "selector": "ours"},
 }
+assert tuple(METHODS) == PROTOCOL_METHODS, "the presets are the protocol's methods, in its order"
 
 
 @dataclass

@@ -18,14 +18,12 @@ from collections.abc import Iterable, Mapping, Sequence
 from dataclasses import asdict, dataclass, field
 from typing import Any
 
+from .. import protocol as _protocol
 from ..errors import ConfigError, InputError
 
-#: Methods compared in one run, in report order (docs/PROTOCOL.md section 5).
-METHODS: tuple[str, ...] = ("graspnet", "thinkgrasp", "affordgrasp", "ours")
-#: Scene settings, in report order.
-SETTINGS: tuple[str, ...] = ("single", "clutter")
-#: The paper's seven simulation categories, in the column order of its tables.
-PAPER_OBJECTS: tuple[str, ...] = ("cup", "spoon", "hammer", "bowl", "screwdriver", "scissors", "wine glass")
+#: Methods, settings and the paper's categories (as ``PAPER_OBJECTS``), in report order: see
+#: :mod:`affordgrasp.protocol`.
+METHODS, SETTINGS, PAPER_OBJECTS = _protocol.METHODS, _protocol.SETTINGS, _protocol.PAPER_CATEGORIES
 #: Stages whose backend an episode names; ``selector`` is optional (the method picks its own).
 BACKEND_STAGES: tuple[str, ...] = ("reasoner", "grounder", "grasp", "selector")
 #: Offline default backends (docs/PROTOCOL.md section 7): knowledge-base reasoner, oracle grounding, antipodal grasps.

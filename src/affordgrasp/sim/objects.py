@@ -21,6 +21,7 @@ import numpy as np
 import pybullet as p
 
 from ..errors import InputError
+from ..protocol import PAPER_CATEGORIES
 
 # --------------------------------------------------------------------------
 # categories
@@ -99,7 +100,7 @@ DISTRACTORS: dict[str, CategorySpec] = {
     n: CategorySpec(n, ("body",), "body", {"body": ["grasp"]}) for n in ("box", "can", "ball", "block")
 }
 #: The paper's 7 simulation categories.
-SIM_CATEGORIES = ("cup", "spoon", "hammer", "bowl", "screwdriver", "scissors", "wine glass")
+SIM_CATEGORIES = PAPER_CATEGORIES
 
 
 def canonical_category(name: str) -> str:

@@ -21,12 +21,13 @@ import numpy as np
 import pybullet as p
 
 from ..errors import InputError
+from ..protocol import SETTINGS as PROTOCOL_SETTINGS
 from ..types import Observation, save_camera_json
 from .camera import SimRender
 from .objects import CATEGORIES, DISTRACTORS, ObjectGeom, SceneObject, canonical_category, generate, spawn, spec_of
 from .world import World, WorldConfig
 
-SETTINGS = ("single", "clutter")
+SETTINGS = PROTOCOL_SETTINGS
 #: Gap kept between footprints when placing (metres).
 PLACE_MARGIN_M = 0.012
 
