@@ -14,7 +14,7 @@ import os
 import platform
 import sys
 import time
-from collections.abc import Mapping, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from datetime import datetime, timezone
 from importlib import metadata
 from pathlib import Path
@@ -129,6 +129,99 @@ def _progress(total: int, initial: int, enabled: bool):
                 disable=None if enabled else True)
 
 
+def _check_run_args(specs: list, workers: Any, executor: str, episode_fn: str,
+                    episode_timeout_s: Any) -> dict[str, EpisodeSpec]:
+    """Validate the arguments of :func:`run_benchmark` (InputError / ConfigError naming the bad
+    one; the episode function is imported here, to fail fast). Returns the specs by key."""
+    if not specs:
+        raise InputError("no episodes to run")
+    wanted: dict[str, EpisodeSpec] = {}
+    for s in specs:
+        if not isinstance(s, EpisodeSpec):
+            raise InputError(f"specs must be EpisodeSpec objects, got {type(s).__name__}")
+        if s.key() in wanted:
+            raise InputError(f"episode {s.key()} is listed twice")
+        wanted[s.key()] = s
+    if isinstance(workers, bool) or not isinstance(workers, int) or workers < 1:
+        raise InputError(f"workers must be an integer >= 1, got {workers!r}")
+    if executor not in ("local", "ray"):
+        raise ConfigError(f"unknown executor {executor!r}; choose 'local' or 'ray'")
+    if episode_timeout_s is not None and (isinstance(episode_timeout_s, bool)
+                                          or not isinstance(episode_timeout_s, (int, float))
+                                          or not episode_timeout_s > 0):
+        raise InputError(f"episode_timeout_s must be a positive number of seconds, got {episode_timeout_s!r}")
+    resolve_episode_fn(episode_fn)  # fail fast, here, on a bad import path
+    return wanted
+
+
+def _episodes_path(out_dir: str | os.PathLike, resume: bool) -> tuple[Path, Path]:
+    """Create the output folder and return (folder, its ``episodes.jsonl``); refuse a path that is
+    not a folder, and an existing non-empty run without ``resume``."""
+    out = Path(out_dir)
+    if out.exists() and not out.is_dir():
+        raise InputError(f"--out {out} exists and is not a folder")
+    out.mkdir(parents=True, exist_ok=True)
+    path = out / EPISODES_FILE
+    if not resume and path.exists() and path.stat().st_size > 0:
+        raise InputError(f"{path} exists; pass --resume or use a new --out")
+    return out, path
+
+
+def _finished_episodes(path: Path, wanted: Mapping[str, EpisodeSpec]) -> dict[str, dict]:
+    """The records already in ``path`` by key (the first of each; a torn last line repaired);
+    InputError when one of ``wanted`` was run with other backends, options or sensor."""
+    done: dict[str, dict] = {}
+    for rec in read_episodes(path, repair=True):
+        k = key_of(rec)
+        done.setdefault(k, rec)
+        why = spec_conflict(rec.get("spec"), wanted[k]) if k in wanted else None
+        if why:  # other backends, options or sensor
+            raise InputError(f"episode {k} in {path} {why}; use a new --out")
+    return done
+
+
+def _log_results(results, log: _EpisodeLog, bar, n_done: int, n_succ: int) -> None:
+    """Append each finished record to the log as it arrives and advance the progress bar (running
+    GSR, the last error or timeout named); the results' ``close`` stops the workers at the end or
+    on an interrupt."""
+    try:
+        for spec, rec in results:
+            rec.setdefault("sensor", spec.sensor)  # also on error and timeout records
+            log.append(rec)
+            n_done += 1
+            n_succ += bool(rec.get("success"))
+            bar.update(1)
+            bar.set_postfix_str(f"GSR {n_succ / n_done:.2f}" + (
+                f" (last: {rec['failure']})" if rec.get("failure") in ("error", "timeout") else ""))
+    finally:
+        close = getattr(results, "close", None)
+        if close is not None:  # stops workers on an interrupt
+            close()
+
+
+def _run_pending(specs: list, wanted: Mapping[str, EpisodeSpec], path: Path, progress: bool,
+                 run: Callable[[list], Any]) -> list:
+    """Lock ``path``, skip the episodes it already holds, run the others with ``run(pending)`` and
+    append each record as it finishes, under a progress bar. Returns the specs that were run."""
+    log = _EpisodeLog(path)  # locks the folder
+    try:
+        done = _finished_episodes(path, wanted)
+        pending = [s for s in specs if s.key() not in done]
+        already = [done[k] for k in wanted if k in done]
+        n_succ = sum(bool(r.get("success")) for r in already)
+        n_done = len(already)
+        bar = _progress(len(specs), n_done, progress)
+        try:
+            if n_done:
+                bar.set_postfix_str(f"GSR {n_succ / n_done:.2f}")
+            _log_results(run(pending), log, bar, n_done, n_succ)
+        finally:
+            bar.close()
+    finally:
+        log.close()
+    return pending
+
+
 def run_benchmark(
     specs: Sequence[EpisodeSpec],
     out_dir: str | os.PathLike,
@@ -172,69 +265,10 @@ def run_benchmark(
     """
     t_start = time.perf_counter()
     specs = list(specs)
-    if not specs:
-        raise InputError("no episodes to run")
-    wanted: dict[str, EpisodeSpec] = {}
-    for s in specs:
-        if not isinstance(s, EpisodeSpec):
-            raise InputError(f"specs must be EpisodeSpec objects, got {type(s).__name__}")
-        if s.key() in wanted:
-            raise InputError(f"episode {s.key()} is listed twice")
-        wanted[s.key()] = s
-    if isinstance(workers, bool) or not isinstance(workers, int) or workers < 1:
-        raise InputError(f"workers must be an integer >= 1, got {workers!r}")
-    if executor not in ("local", "ray"):
-        raise ConfigError(f"unknown executor {executor!r}; choose 'local' or 'ray'")
-    if episode_timeout_s is not None and (isinstance(episode_timeout_s, bool)
-                                          or not isinstance(episode_timeout_s, (int, float))
-                                          or not episode_timeout_s > 0):
-        raise InputError(f"episode_timeout_s must be a positive number of seconds, got {episode_timeout_s!r}")
-    resolve_episode_fn(episode_fn)  # fail fast, here, on a bad import path
-
-    out = Path(out_dir)
-    if out.exists() and not out.is_dir():
-        raise InputError(f"--out {out} exists and is not a folder")
-    out.mkdir(parents=True, exist_ok=True)
-    path = out / EPISODES_FILE
-    if not resume and path.exists() and path.stat().st_size > 0:
-        raise InputError(f"{path} exists; pass --resume or use a new --out")
-
-    log = _EpisodeLog(path)  # locks the folder
-    try:
-        done: dict[str, dict] = {}
-        for rec in read_episodes(path, repair=True):
-            k = key_of(rec)
-            done.setdefault(k, rec)
-            why = spec_conflict(rec.get("spec"), wanted[k]) if k in wanted else None
-            if why:  # other backends, options or sensor
-                raise InputError(f"episode {k} in {path} {why}; use a new --out")
-        pending = [s for s in specs if s.key() not in done]
-        already = [done[k] for k in wanted if k in done]
-        n_succ = sum(bool(r.get("success")) for r in already)
-        n_done = len(already)
-        bar = _progress(len(specs), n_done, progress)
-        try:
-            if n_done:
-                bar.set_postfix_str(f"GSR {n_succ / n_done:.2f}")
-            results = run_specs(pending, episode_fn, workers, executor, ray_address, episode_timeout_s)
-            try:
-                for spec, rec in results:
-                    rec.setdefault("sensor", spec.sensor)  # also on error and timeout records
-                    log.append(rec)
-                    n_done += 1
-                    n_succ += bool(rec.get("success"))
-                    bar.update(1)
-                    bar.set_postfix_str(f"GSR {n_succ / n_done:.2f}" + (
-                        f" (last: {rec['failure']})" if rec.get("failure") in ("error", "timeout") else ""))
-            finally:
-                close = getattr(results, "close", None)
-                if close is not None:  # stops workers on an interrupt
-                    close()
-        finally:
-            bar.close()
-    finally:
-        log.close()
-
+    wanted = _check_run_args(specs, workers, executor, episode_fn, episode_timeout_s)
+    out, path = _episodes_path(out_dir, resume)
+    pending = _run_pending(specs, wanted, path, progress, lambda todo: run_specs(
+        todo, episode_fn, workers, executor, ray_address, episode_timeout_s))
     run_meta = {
         "versions": _versions(),
         "platform": platform.platform(),
