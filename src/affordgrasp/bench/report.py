@@ -144,64 +144,55 @@ def _seed_ranges(seeds: Sequence[int]) -> str:
     return ", ".join(out)
 
 
-def summarise(records: Iterable[Mapping[str, Any]], specs: Sequence[EpisodeSpec],
-              meta: Mapping[str, Any] | None = None) -> dict[str, Any]:
-    """The summary of the episodes of ``specs`` found in ``records``.
-
-    Records whose key is not among the specs are ignored (an earlier, larger run in the
-    same folder); the first record of a key wins. GSR = successes / executed episodes
-    (an episode that errored counts as executed and failed). Per method x setting,
-    ``avg_gsr`` is the mean over objects of the per-object GSR (the paper's avg column)
-    and ``gsr`` the pooled rate.
-
-    Returns a JSON-ready dict: ``schema``, ``episodes`` (requested, executed, missing,
-    errors), ``methods``/``settings``/``objects``/``seeds`` (canonical order), ``results``
-    [method][setting] -> {objects: {obj: counts}, avg_gsr, counts..., failures},
-    ``backends``, ``sensor`` (the simulated depth sensor of the specs; names joined by ", " if
-    several), ``sensor_profiles`` (name -> the profile's parameters), ``timings_ms`` [method][stage]
-    -> {n, p50, p95}, ``meta``.
-    """
-    wanted = {s.key(): s for s in specs}
+def _first_records(records: Iterable[Mapping[str, Any]], wanted: Mapping[str, EpisodeSpec]
+                   ) -> dict[str, Mapping[str, Any]]:
+    """The first record of each key among ``wanted`` (records of other keys are ignored)."""
     by_key: dict[str, Mapping[str, Any]] = {}
     for r in records:
         k = key_of(r)
         if k in wanted and k not in by_key:
             by_key[k] = r
-    methods = canonical_order((s.method for s in specs), METHODS)
-    settings = canonical_order((s.setting for s in specs), SETTINGS)
-    objects = canonical_order((s.object for s in specs), PAPER_OBJECTS)
-    seeds = sorted({s.seed for s in specs})
-    sensors = sorted({s.sensor for s in specs})
+    return by_key
 
-    cells: dict[tuple[str, str, str], list[Mapping[str, Any]]] = {}
-    for k in sorted(by_key):
-        s = wanted[k]
-        cells.setdefault((s.method, s.setting, s.object), []).append(by_key[k])
+
+def _result_cell(specs: Sequence[EpisodeSpec], m: str, st: str, objs: Sequence[str],
+                 cells: Mapping[tuple[str, str, str], list[Mapping[str, Any]]]) -> dict[str, Any]:
+    """The summary of one method x setting over ``objs``: per-object counts, the avg of the
+    per-object GSRs, the pooled counts with their Wilson interval, the failures and, for
+    multi-action specs, GSR@1 and GSR@K apart."""
+    per_obj = {o: _counts(cells.get((m, st, o), [])) for o in objs}
+    pooled = [r for o in objs for r in cells.get((m, st, o), [])]
+    rates = [c["gsr"] for c in per_obj.values() if c["gsr"] is not None]
+    counts = _counts(pooled)
+    ci = wilson_interval(counts["successes"], counts["executed"])
+    cell = {
+        "objects": per_obj,
+        "avg_gsr": round(sum(rates) / len(rates), 6) if rates else None,
+        **counts,
+        "gsr_ci95": [round(ci[0], 6), round(ci[1], 6)] if ci else None,
+        "failures": _failures(pooled),
+    }
+    k = max((s.max_actions for s in specs if (s.method, s.setting) == (m, st)), default=1)
+    if k > 1:  # multi-action episodes: GSR@1 and GSR@K apart (a one-shot run's summary is unchanged)
+        cell["multi_action"] = _multi_cell({o: cells.get((m, st, o), []) for o in objs}, k)
+    return cell
+
+
+def _results(specs: Sequence[EpisodeSpec], methods: Sequence[str], settings: Sequence[str],
+             objects: Sequence[str], cells: Mapping[tuple[str, str, str], list[Mapping[str, Any]]]
+             ) -> dict[str, dict[str, Any]]:
+    """``results`` [method][setting] of the summary (cells with no requested object left out), each
+    method but ours with its paired comparison against ours on the same episodes."""
     requested: dict[tuple[str, str], set[str]] = {}
     for s in specs:
         requested.setdefault((s.method, s.setting), set()).add(s.object)
-
     results: dict[str, dict[str, Any]] = {}
     for m in methods:
         for st in settings:
             objs = [o for o in objects if o in requested.get((m, st), ())]
             if not objs:
                 continue
-            per_obj = {o: _counts(cells.get((m, st, o), [])) for o in objs}
-            pooled = [r for o in objs for r in cells.get((m, st, o), [])]
-            rates = [c["gsr"] for c in per_obj.values() if c["gsr"] is not None]
-            counts = _counts(pooled)
-            ci = wilson_interval(counts["successes"], counts["executed"])
-            results.setdefault(m, {})[st] = {
-                "objects": per_obj,
-                "avg_gsr": round(sum(rates) / len(rates), 6) if rates else None,
-                **counts,
-                "gsr_ci95": [round(ci[0], 6), round(ci[1], 6)] if ci else None,
-                "failures": _failures(pooled),
-            }
-            k = max((s.max_actions for s in specs if (s.method, s.setting) == (m, st)), default=1)
-            if k > 1:  # multi-action episodes: GSR@1 and GSR@K apart (a one-shot run's summary is unchanged)
-                results[m][st]["multi_action"] = _multi_cell({o: cells.get((m, st, o), []) for o in objs}, k)
+            results.setdefault(m, {})[st] = _result_cell(specs, m, st, objs, cells)
     # each method against ours on the same episodes (wins = it succeeded where ours failed)
     outcome: dict[tuple[str, str], dict[tuple, bool]] = {}
     for (m, st, o), rs in cells.items():
@@ -211,8 +202,13 @@ def summarise(records: Iterable[Mapping[str, Any]], specs: Sequence[EpisodeSpec]
         for st in settings:
             if m != "ours" and (m, st) in outcome and ("ours", st) in outcome and st in results.get(m, {}):
                 results[m][st]["vs_ours"] = _paired(outcome[(m, st)], outcome[("ours", st)])
+    return results
 
-    recs = [by_key[k] for k in sorted(by_key)]
+
+def _backends_used(recs: Sequence[Mapping[str, Any]], wanted: Mapping[str, EpisodeSpec]
+                   ) -> tuple[dict[str, list[str]], dict[str, dict[str, list[str]]], list[str]]:
+    """The backend names the records used, per stage (sorted): over all records, per method, and
+    the stages where an oracle was used. Returns (used, by_method, oracle_stages)."""
     backends: dict[str, list[str]] = {}
     by_method: dict[str, dict[str, list[str]]] = {}
     for r in recs:
@@ -232,7 +228,12 @@ def summarise(records: Iterable[Mapping[str, Any]], specs: Sequence[EpisodeSpec]
         for stage in table:
             table[stage].sort()
     oracle = sorted(stage for stage, names in backends.items() if "oracle" in names)
+    return backends, by_method, oracle
 
+
+def _stage_timings(recs: Sequence[Mapping[str, Any]], wanted: Mapping[str, EpisodeSpec],
+                   methods: Sequence[str]) -> dict[str, dict[str, dict[str, float]]]:
+    """``timings_ms`` [method][stage] -> {n, p50, p95} over the records' finite stage timings."""
     timings: dict[str, dict[str, dict[str, float]]] = {}
     for m in methods:
         samples: dict[str, list[float]] = {}
@@ -245,6 +246,42 @@ def summarise(records: Iterable[Mapping[str, Any]], specs: Sequence[EpisodeSpec]
         if samples:
             timings[m] = {stage: {"n": len(v), "p50": round(_percentile(v, 50), 3),
                                   "p95": round(_percentile(v, 95), 3)} for stage, v in samples.items()}
+    return timings
+
+
+def summarise(records: Iterable[Mapping[str, Any]], specs: Sequence[EpisodeSpec],
+              meta: Mapping[str, Any] | None = None) -> dict[str, Any]:
+    """The summary of the episodes of ``specs`` found in ``records``.
+
+    Records whose key is not among the specs are ignored (an earlier, larger run in the
+    same folder); the first record of a key wins. GSR = successes / executed episodes
+    (an episode that errored counts as executed and failed). Per method x setting,
+    ``avg_gsr`` is the mean over objects of the per-object GSR (the paper's avg column)
+    and ``gsr`` the pooled rate.
+
+    Returns a JSON-ready dict: ``schema``, ``episodes`` (requested, executed, missing,
+    errors), ``methods``/``settings``/``objects``/``seeds`` (canonical order), ``results``
+    [method][setting] -> {objects: {obj: counts}, avg_gsr, counts..., failures},
+    ``backends``, ``sensor`` (the simulated depth sensor of the specs; names joined by ", " if
+    several), ``sensor_profiles`` (name -> the profile's parameters), ``timings_ms`` [method][stage]
+    -> {n, p50, p95}, ``meta``.
+    """
+    wanted = {s.key(): s for s in specs}
+    by_key = _first_records(records, wanted)
+    methods = canonical_order((s.method for s in specs), METHODS)
+    settings = canonical_order((s.setting for s in specs), SETTINGS)
+    objects = canonical_order((s.object for s in specs), PAPER_OBJECTS)
+    seeds = sorted({s.seed for s in specs})
+    sensors = sorted({s.sensor for s in specs})
+
+    cells: dict[tuple[str, str, str], list[Mapping[str, Any]]] = {}
+    for k in sorted(by_key):
+        s = wanted[k]
+        cells.setdefault((s.method, s.setting, s.object), []).append(by_key[k])
+    results = _results(specs, methods, settings, objects, cells)
+    recs = [by_key[k] for k in sorted(by_key)]
+    backends, by_method, oracle = _backends_used(recs, wanted)
+    timings = _stage_timings(recs, wanted, methods)
 
     max_k = max((s.max_actions for s in specs), default=1)
     return {
@@ -422,8 +459,9 @@ def _multi_section(summary: Mapping[str, Any]) -> list[str]:
     return out
 
 
-def render_report(summary: Mapping[str, Any]) -> str:
-    """``report.md`` as text."""
+def _header_lines(summary: Mapping[str, Any]) -> list[str]:
+    """The report's title and its bullet list: backends, sensor, oracles, episodes, methods,
+    seeds, wall time, command and versions."""
     ep = summary["episodes"]
     meta = summary.get("meta") or {}
     out = ["# affordgrasp benchmark report", ""]
@@ -445,32 +483,33 @@ def render_report(summary: Mapping[str, Any]) -> str:
     if meta.get("versions"):
         out.append("- versions: " + ", ".join(f"{k} {v}" for k, v in meta["versions"].items()))
     out.append("")
+    return out
 
-    k = summary.get("max_actions", 1)
-    within = f", GSR@{k}: success within {k} actions" if k > 1 else ""
-    for st in summary["settings"]:
-        out += [f"## Grasp success rate: {st} (sensor: {summary.get('sensor') or 'clean'}{within})", ""]
-        out += _gsr_table(summary, st) + [""]
-    if k > 1:
-        out += _multi_section(summary)
 
-    out += ["## Lift-only and on-part rates", "",
-            ("Lifted: the target rose >= 10 cm and stayed, whatever part was held. On part: both "
-             "fingers on the task part. Success needs both (and nothing else lifted)."), "",
-            "| method | setting | executed | GSR | lifted | on part |", "|---|---|---|---|---|---|"]
+def _rates_section(summary: Mapping[str, Any]) -> list[str]:
+    """The lift-only and on-part rates table, one row per method x setting."""
+    out = ["## Lift-only and on-part rates", "",
+           ("Lifted: the target rose >= 10 cm and stayed, whatever part was held. On part: both "
+            "fingers on the task part. Success needs both (and nothing else lifted)."), "",
+           "| method | setting | executed | GSR | lifted | on part |", "|---|---|---|---|---|---|"]
     for m, per in summary["results"].items():
         for st, c in per.items():
             out.append(f"| {m} | {st} | {c['executed']} | {_fmt(c['gsr'])} | {_fmt(c['lift_rate'])} | "
                        f"{_fmt(c['on_part_rate'])} |")
     out.append("")
+    return out
 
-    out += ["## Pooled GSR with 95 % intervals, and each method against ours", "",
-            ("GSR over all objects of a setting with its Wilson 95 % interval. Against ours: the same "
-             "episodes (setting, object, seed) paired; wins = the method succeeded where ours failed, "
-             "losses = the reverse; p = exact two-sided sign test on wins vs losses (p >= 0.05: the data "
-             "cannot tell the two apart)."), "",
-            "| method | setting | GSR | 95 % interval | wins vs ours | losses vs ours | sign-test p |",
-            "|---|---|---|---|---|---|---|"]
+
+def _pooled_section(summary: Mapping[str, Any]) -> list[str]:
+    """The pooled GSR of each method x setting with its Wilson interval and its paired sign test
+    against ours."""
+    out = ["## Pooled GSR with 95 % intervals, and each method against ours", "",
+           ("GSR over all objects of a setting with its Wilson 95 % interval. Against ours: the same "
+            "episodes (setting, object, seed) paired; wins = the method succeeded where ours failed, "
+            "losses = the reverse; p = exact two-sided sign test on wins vs losses (p >= 0.05: the data "
+            "cannot tell the two apart)."), "",
+           "| method | setting | GSR | 95 % interval | wins vs ours | losses vs ours | sign-test p |",
+           "|---|---|---|---|---|---|---|"]
     for m, per in summary["results"].items():
         for st, c in per.items():
             ci = c.get("gsr_ci95")
@@ -479,10 +518,14 @@ def render_report(summary: Mapping[str, Any]) -> str:
             tail = f"{v['wins']} | {v['losses']} | {v['sign_test_p']:.3g}" if v else "- | - | -"
             out.append(f"| {m} | {st} | {_fmt(c['gsr'])} | {ci_s} | {tail} |")
     out.append("")
+    return out
 
+
+def _failures_section(summary: Mapping[str, Any]) -> list[str]:
+    """The failure reasons table (episodes per reason, in canonical order), or "No failures."."""
     reasons = canonical_order({r for per in summary["results"].values() for c in per.values()
                                for r in c["failures"]}, FAILURE_REASONS)
-    out += ["## Failure reasons (episodes)", ""]
+    out = ["## Failure reasons (episodes)", ""]
     if reasons:
         out += ["| method | setting | " + " | ".join(reasons) + " |", "|---" * (len(reasons) + 2) + "|"]
         for m, per in summary["results"].items():
@@ -491,8 +534,12 @@ def render_report(summary: Mapping[str, Any]) -> str:
     else:
         out.append("No failures.")
     out.append("")
+    return out
 
-    out += ["## Stage timings (ms per episode, p50 / p95)", ""]
+
+def _timings_section(summary: Mapping[str, Any]) -> list[str]:
+    """The stage timings table (p50 / p95 ms per method and stage), or "No timings recorded."."""
+    out = ["## Stage timings (ms per episode, p50 / p95)", ""]
     timings = summary.get("timings_ms") or {}
     if timings:
         out += ["| method | stage | n | p50 | p95 |", "|---|---|---|---|---|"]
@@ -502,6 +549,23 @@ def render_report(summary: Mapping[str, Any]) -> str:
     else:
         out.append("No timings recorded.")
     out.append("")
+    return out
+
+
+def render_report(summary: Mapping[str, Any]) -> str:
+    """``report.md`` as text."""
+    out = _header_lines(summary)
+    k = summary.get("max_actions", 1)
+    within = f", GSR@{k}: success within {k} actions" if k > 1 else ""
+    for st in summary["settings"]:
+        out += [f"## Grasp success rate: {st} (sensor: {summary.get('sensor') or 'clean'}{within})", ""]
+        out += _gsr_table(summary, st) + [""]
+    if k > 1:
+        out += _multi_section(summary)
+    out += _rates_section(summary)
+    out += _pooled_section(summary)
+    out += _failures_section(summary)
+    out += _timings_section(summary)
     return "\n".join(out)
 
 
