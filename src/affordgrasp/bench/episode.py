@@ -86,6 +86,106 @@ def start_episode(spec) -> tuple[dict[str, Any], Any, Any]:
     return record, pipe, scene
 
 
+def _observe(scene, pipe, record: dict[str, Any]):
+    """Render the camera (timed as ``timings_ms["render"]``) and fill the record's candidate labels:
+    the simulator's labels in view, or, with the reasoner and the ``learned`` grounder, the
+    categories the segmenter perceives. Returns (render, visible labels)."""
+    cfg, timings = pipe.config, record["timings_ms"]
+    t0 = time.perf_counter()
+    render = scene.render()
+    timings["render"] = (time.perf_counter() - t0) * 1e3
+    obs = render.observation
+    visible = sorted({render.labels[i] for i in np.unique(render.instance_mask) if i in render.labels})
+    if cfg.use_reasoner and cfg.grounder == "learned":
+        # labels from the image: what the segmenter found, not what the simulator knows
+        record["candidates_simulator"] = visible
+        visible = pipe.grounder.labels(obs)
+        record["candidates_source"] = "perceived"
+    else:
+        record["candidates_source"] = "simulator"
+    record["candidates"] = visible
+    return render, visible
+
+
+def _oracle_inputs(cfg, target, render) -> tuple[Any, dict[str, Any] | None]:
+    """What the ``oracle`` backends receive (and nothing else does): the target's object and part
+    for the oracle reasoner, the renderer's masks for the oracle grounder. Returns
+    (reasoner or None, grounding_context or None)."""
+    reasoner = None
+    if cfg.use_reasoner and cfg.reasoner == "oracle":
+        from ..reasoning.oracle import OracleReasoner
+
+        reasoner = OracleReasoner(object=target.category, part=target.task_part)
+    grounding_context = None
+    if cfg.use_reasoner and cfg.grounder == "oracle":
+        grounding_context = {"instance_mask": render.instance_mask, "part_masks": render.part_masks,
+                             "labels": render.labels, "target_instance": target.instance_id}
+    return reasoner, grounding_context
+
+
+def _record_plan(record: dict[str, Any], result) -> bool:
+    """Copy the plan's timings, chosen object and part, and proposal count into the record; on a
+    failed plan also its failure class and message. Returns True when the plan gave a grasp."""
+    record["timings_ms"].update(result.timings_ms)
+    if result.affordance is not None:
+        record["chosen_object"] = result.affordance.object
+        record["chosen_part"] = result.affordance.part
+        record["reasoning"] = result.affordance.reasoning[:300]
+    record["n_grasps"] = result.n_proposed
+    if not result.ok:
+        record["failure"] = {"no_part": "no_grasp", "no_object": "no_object"}.get(result.failure, "no_grasp")
+        record["error"] = result.message
+        return False
+    return True
+
+
+def _execute_and_record(scene, record: dict[str, Any], result, method: str) -> None:
+    """Execute the plan's best grasp in the simulator (timed as ``timings_ms["execute"]``) and write
+    the grasp, the verdict, the outcome, the execution details and the held object into the record."""
+    from ..sim.execution import execute_grasp
+
+    T_world_grasp = result.T_world_grasp
+    record["grasp"] = {"T_world_grasp": np.round(T_world_grasp, 5).tolist(),
+                       "score": float(result.grasps.score[0]), "width_m": float(result.grasps.width_m[0])}
+    t0 = time.perf_counter()
+    outcome = execute_grasp(scene, T_world_grasp, float(result.grasps.width_m[0]))
+    record["timings_ms"]["execute"] = (time.perf_counter() - t0) * 1e3
+    record.update(success=bool(outcome.success), lifted=bool(outcome.lifted), on_part=bool(outcome.on_part),
+                  failure=None if outcome.success else (outcome.failure or "slipped"))
+    record["outcome"] = {k: v for k, v in outcome.to_dict().items() if k != "details"}
+    held = outcome.details.get("held_object") if outcome.details else None
+    if outcome.details:
+        # where and how it failed (phase, what moved, contacts): JSON-able summary of the details
+        record["execution"] = json.loads(json.dumps(outcome.details, default=str))
+    if held is not None:
+        record["held_object"] = held
+    if method == "graspnet":
+        record["chosen_object"] = held
+
+
+def _one_shot(record: dict[str, Any], pipe, scene, method: str) -> None:
+    """The one-shot episode's body, filling ``record``: observe, plan with the method's pipeline
+    (the arm's reachability checked as a motion planner would), then execute the chosen grasp."""
+    from ..sim.execution import make_reachable
+
+    render, visible = _observe(scene, pipe, record)
+    obs = render.observation
+    reasoner, grounding_context = _oracle_inputs(pipe.config, scene.target, render)
+    # IK for the grasp and the pre-grasp, arm clear of the table and of the observed cloud:
+    # what a motion planner would check
+    reachable = make_reachable(scene, obs.T_world_camera, observation=obs)
+    try:
+        result = pipe.plan(obs, record["instruction"], visible, grounding_context=grounding_context,
+                           reasoner=reasoner, extra={"reachable": reachable})
+    except AffordGraspError as e:
+        msg = str(e)
+        record["failure"] = "no_object" if "not in view" in msg or "object" in msg.lower() else "error"
+        record["error"] = msg
+        return
+    if _record_plan(record, result):
+        _execute_and_record(scene, record, result, method)
+
+
 def run_episode(spec) -> dict[str, Any]:
     """Run one episode described by an EpisodeSpec-like object (attributes method, setting, object,
     seed, backends, options, sensor). Returns the JSON-serialisable episode record; the camera's
@@ -96,73 +196,10 @@ def run_episode(spec) -> dict[str, Any]:
         from .multi import run_multi_episode
 
         return run_multi_episode(spec, max_actions)
-    from ..sim.execution import execute_grasp, make_reachable
 
     record, pipe, scene = start_episode(spec)
-    cfg, timings, method = pipe.config, record["timings_ms"], spec.method
     try:
-        t0 = time.perf_counter()
-        render = scene.render()
-        timings["render"] = (time.perf_counter() - t0) * 1e3
-        obs = render.observation
-        target = scene.target
-        visible = sorted({render.labels[i] for i in np.unique(render.instance_mask) if i in render.labels})
-        if cfg.use_reasoner and cfg.grounder == "learned":
-            # labels from the image: what the segmenter found, not what the simulator knows
-            record["candidates_simulator"] = visible
-            visible = pipe.grounder.labels(obs)
-            record["candidates_source"] = "perceived"
-        else:
-            record["candidates_source"] = "simulator"
-        record["candidates"] = visible
-        reasoner = None
-        if cfg.use_reasoner and cfg.reasoner == "oracle":
-            from ..reasoning.oracle import OracleReasoner
-
-            reasoner = OracleReasoner(object=target.category, part=target.task_part)
-        grounding_context = None
-        if cfg.use_reasoner and cfg.grounder == "oracle":
-            grounding_context = {"instance_mask": render.instance_mask, "part_masks": render.part_masks,
-                                 "labels": render.labels, "target_instance": target.instance_id}
-        # IK for the grasp and the pre-grasp, arm clear of the table and of the observed cloud:
-        # what a motion planner would check
-        reachable = make_reachable(scene, obs.T_world_camera, observation=obs)
-
-        try:
-            result = pipe.plan(obs, record["instruction"], visible, grounding_context=grounding_context,
-                               reasoner=reasoner, extra={"reachable": reachable})
-        except AffordGraspError as e:
-            msg = str(e)
-            record["failure"] = "no_object" if "not in view" in msg or "object" in msg.lower() else "error"
-            record["error"] = msg
-            return record
-        timings.update(result.timings_ms)
-        if result.affordance is not None:
-            record["chosen_object"] = result.affordance.object
-            record["chosen_part"] = result.affordance.part
-            record["reasoning"] = result.affordance.reasoning[:300]
-        record["n_grasps"] = result.n_proposed
-        if not result.ok:
-            record["failure"] = {"no_part": "no_grasp", "no_object": "no_object"}.get(result.failure, "no_grasp")
-            record["error"] = result.message
-            return record
-        T_world_grasp = result.T_world_grasp
-        record["grasp"] = {"T_world_grasp": np.round(T_world_grasp, 5).tolist(),
-                           "score": float(result.grasps.score[0]), "width_m": float(result.grasps.width_m[0])}
-        t0 = time.perf_counter()
-        outcome = execute_grasp(scene, T_world_grasp, float(result.grasps.width_m[0]))
-        timings["execute"] = (time.perf_counter() - t0) * 1e3
-        record.update(success=bool(outcome.success), lifted=bool(outcome.lifted), on_part=bool(outcome.on_part),
-                      failure=None if outcome.success else (outcome.failure or "slipped"))
-        record["outcome"] = {k: v for k, v in outcome.to_dict().items() if k != "details"}
-        held = outcome.details.get("held_object") if outcome.details else None
-        if outcome.details:
-            # where and how it failed (phase, what moved, contacts): JSON-able summary of the details
-            record["execution"] = json.loads(json.dumps(outcome.details, default=str))
-        if held is not None:
-            record["held_object"] = held
-        if method == "graspnet":
-            record["chosen_object"] = held
+        _one_shot(record, pipe, scene, spec.method)
         return record
     except AffordGraspError as e:
         record["failure"] = "error"
