@@ -25,7 +25,7 @@ import socket
 import sys
 import time
 import traceback
-from collections.abc import Callable, Iterator, Sequence
+from collections.abc import Callable, Generator, Iterator, Sequence
 from typing import Any
 
 from ..errors import ConfigError, InputError, MissingExtraError, require
@@ -252,6 +252,114 @@ class _Worker:
         self.conn.close()
 
 
+class _Pool:
+    """The state of :func:`run_pool`: its worker processes, the episodes waiting for one (each
+    with its attempt number) and how many workers in a row died before they started."""
+
+    def __init__(self, specs: Sequence[EpisodeSpec], episode_fn: str, workers: int,
+                 episode_timeout_s: float | None):
+        self.ctx = multiprocessing.get_context("spawn")
+        self.episode_fn, self.workers, self.episode_timeout_s = episode_fn, workers, episode_timeout_s
+        self.queue: collections.deque[tuple[EpisodeSpec, int]] = collections.deque((s, 1) for s in specs)
+        self.pool: list[_Worker] = []
+        self.start_failures = 0
+
+    def busy(self) -> list[_Worker]:
+        """The workers running an episode."""
+        return [w for w in self.pool if w.spec is not None]
+
+    def fill(self) -> None:
+        """Spawn workers up to what the waiting and running episodes need (at most ``workers``) and
+        hand a waiting episode to each idle worker that is ready (put back if the hand-over fails)."""
+        while len(self.pool) < min(self.workers, len(self.queue) + len(self.busy())):
+            self.pool.append(_Worker(self.ctx, self.episode_fn))
+        for w in self.pool:
+            if w.ready and w.spec is None and self.queue:
+                spec, attempt = self.queue.popleft()
+                if not w.assign(spec, attempt):
+                    self.queue.appendleft((spec, attempt))
+
+    def wait(self) -> float:
+        """Wait for a message or a death of a worker, at most until the nearest deadline (an
+        episode's time limit, a worker's start limit) or ``_POLL_S``. Returns the time the wait began."""
+        now = time.monotonic()
+        deadlines = [now + _POLL_S]
+        for w in self.pool:
+            if w.spec is not None and self.episode_timeout_s:
+                deadlines.append(w.started + self.episode_timeout_s)
+            elif not w.ready:
+                deadlines.append(w.spawned + WORKER_START_TIMEOUT_S)
+        multiprocessing.connection.wait([w.conn for w in self.pool] + [w.proc.sentinel for w in self.pool],
+                                        timeout=max(0.0, min(deadlines) - now))
+        return now
+
+    def _read(self, w: _Worker) -> Iterator[Result]:
+        """Read the worker's pending messages: mark it ready, raise a ConfigError it reports, and
+        yield the record of the episode it finished (or the error it reported for it)."""
+        try:
+            while w.conn.poll():
+                kind, payload = w.conn.recv()
+                if kind == "ready":
+                    w.ready = True
+                    self.start_failures = 0
+                elif kind == "config":
+                    raise ConfigError(payload)
+                else:
+                    spec, w.spec = w.spec, None
+                    if spec is None:
+                        continue
+                    if kind == "done":
+                        yield spec, payload
+                    else:
+                        yield spec, _finish(spec, error_record(spec, payload), 0.0)
+        except (EOFError, OSError):
+            pass  # a pipe closed by a dying worker; handled below
+
+    def collect(self, now: float) -> Generator[Result, None, tuple[list[tuple[_Worker, str]], float]]:
+        """Yield the finished episodes of every worker and find the workers to remove: dead, past
+        their episode's time limit, or not started within ``WORKER_START_TIMEOUT_S``. Returns
+        ((worker, why) to remove, the time of the last look)."""
+        finished: list[tuple[_Worker, str]] = []  # (worker, why) to remove
+        for w in self.pool:
+            yield from self._read(w)
+            now = time.monotonic()
+            if not w.proc.is_alive():
+                finished.append((w, "died"))
+            elif w.spec is not None and self.episode_timeout_s and now - w.started >= self.episode_timeout_s:
+                finished.append((w, "timeout"))
+            elif not w.ready and now - w.spawned >= WORKER_START_TIMEOUT_S:
+                finished.append((w, "no start"))
+        return finished, now
+
+    def retire(self, finished: list[tuple[_Worker, str]], now: float) -> Iterator[Result]:
+        """Stop and remove the ``finished`` workers; yield a timeout record for an episode past its
+        limit, queue a crashed episode once more, or yield its error record after its last attempt.
+        RuntimeError when workers keep dying before they start."""
+        for w, why in finished:
+            self.pool.remove(w)
+            w.stop()
+            spec, attempt, pid = w.spec, w.attempt, w.proc.pid
+            if not w.ready:
+                self.start_failures += 1
+                if self.start_failures >= max(3, self.workers + 1):
+                    raise RuntimeError("benchmark worker processes die at start (see their output "
+                                       "above); no episode was recorded for this")
+            if spec is None:
+                continue
+            if why == "timeout":
+                rec = _finish(spec, timeout_record(spec, self.episode_timeout_s), (now - w.started) * 1e3)
+                rec["worker"]["pid"] = pid
+                yield spec, rec
+            elif attempt < CRASH_ATTEMPTS:
+                self.queue.appendleft((spec, attempt + 1))
+            else:
+                rec = _finish(spec, error_record(
+                    spec, f"the worker process running this episode died (crash or kill; exit code "
+                          f"{w.proc.exitcode}), {attempt} times"), 0.0)
+                rec["worker"]["pid"] = pid
+                yield spec, rec
+
+
 def run_pool(specs: Sequence[EpisodeSpec], episode_fn: str, workers: int,
              episode_timeout_s: float | None = None) -> Iterator[Result]:
     """Episodes in ``workers`` spawned processes, one episode per process at a time, yielded
@@ -266,88 +374,19 @@ def run_pool(specs: Sequence[EpisodeSpec], episode_fn: str, workers: int,
 
     No wait lasts longer than a few seconds, so deadlines are checked however the workers behave.
     """
-    ctx = multiprocessing.get_context("spawn")
-    queue: collections.deque[tuple[EpisodeSpec, int]] = collections.deque((s, 1) for s in specs)
-    pool: list[_Worker] = []
-    start_failures = 0
-
-    def busy() -> list[_Worker]:
-        return [w for w in pool if w.spec is not None]
-
+    state = _Pool(specs, episode_fn, workers, episode_timeout_s)
     try:
-        while queue or busy():
-            while len(pool) < min(workers, len(queue) + len(busy())):
-                pool.append(_Worker(ctx, episode_fn))
-            for w in pool:
-                if w.ready and w.spec is None and queue:
-                    spec, attempt = queue.popleft()
-                    if not w.assign(spec, attempt):
-                        queue.appendleft((spec, attempt))
-            now = time.monotonic()
-            deadlines = [now + _POLL_S]
-            for w in pool:
-                if w.spec is not None and episode_timeout_s:
-                    deadlines.append(w.started + episode_timeout_s)
-                elif not w.ready:
-                    deadlines.append(w.spawned + WORKER_START_TIMEOUT_S)
-            multiprocessing.connection.wait([w.conn for w in pool] + [w.proc.sentinel for w in pool],
-                                            timeout=max(0.0, min(deadlines) - now))
-            finished: list[tuple[_Worker, str]] = []  # (worker, why) to remove
-            for w in pool:
-                try:
-                    while w.conn.poll():
-                        kind, payload = w.conn.recv()
-                        if kind == "ready":
-                            w.ready = True
-                            start_failures = 0
-                        elif kind == "config":
-                            raise ConfigError(payload)
-                        else:
-                            spec, w.spec = w.spec, None
-                            if spec is None:
-                                continue
-                            if kind == "done":
-                                yield spec, payload
-                            else:
-                                yield spec, _finish(spec, error_record(spec, payload), 0.0)
-                except (EOFError, OSError):
-                    pass  # a pipe closed by a dying worker; handled below
-                now = time.monotonic()
-                if not w.proc.is_alive():
-                    finished.append((w, "died"))
-                elif w.spec is not None and episode_timeout_s and now - w.started >= episode_timeout_s:
-                    finished.append((w, "timeout"))
-                elif not w.ready and now - w.spawned >= WORKER_START_TIMEOUT_S:
-                    finished.append((w, "no start"))
-            for w, why in finished:
-                pool.remove(w)
-                w.stop()
-                spec, attempt, pid = w.spec, w.attempt, w.proc.pid
-                if not w.ready:
-                    start_failures += 1
-                    if start_failures >= max(3, workers + 1):
-                        raise RuntimeError("benchmark worker processes die at start (see their output "
-                                           "above); no episode was recorded for this")
-                if spec is None:
-                    continue
-                if why == "timeout":
-                    rec = _finish(spec, timeout_record(spec, episode_timeout_s), (now - w.started) * 1e3)
-                    rec["worker"]["pid"] = pid
-                    yield spec, rec
-                elif attempt < CRASH_ATTEMPTS:
-                    queue.appendleft((spec, attempt + 1))
-                else:
-                    rec = _finish(spec, error_record(
-                        spec, f"the worker process running this episode died (crash or kill; exit code "
-                              f"{w.proc.exitcode}), {attempt} times"), 0.0)
-                    rec["worker"]["pid"] = pid
-                    yield spec, rec
+        while state.queue or state.busy():
+            state.fill()
+            now = state.wait()
+            finished, now = yield from state.collect(now)
+            yield from state.retire(finished, now)
     except BaseException:
-        for w in pool:
+        for w in state.pool:
             w.stop()
         raise
     else:
-        for w in pool:
+        for w in state.pool:
             w.stop(grace_s=5.0)
 
 
