@@ -11,7 +11,9 @@ from __future__ import annotations
 
 import json
 import time
+from dataclasses import dataclass
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
@@ -41,98 +43,131 @@ def add_arguments(p) -> None:
     p.add_argument("--out", default="demo_out", help="output directory")
 
 
-def run(args) -> int:
-    from ..io import write_plan_outputs
-    from ..sim.execution import execute_grasp, make_reachable
-    from ..sim.objects import CATEGORIES, canonical_category
-    from ..sim.scenes import make_scene
-    from ..sim.world import WorldConfig
-    from ..viz import write_gif
+@dataclass
+class _Demo:
+    """What the stages of one demo run share: the arguments, the scene and the pipeline, where
+    outputs go, and the run's sensor, target category and start time."""
 
-    t_start = time.perf_counter()
+    args: Any
+    scene: Any
+    pipe: Pipeline
+    cfg: PipelineConfig
+    out: Path
+    sensor: str
+    target_cat: str
+    t_start: float
+
+
+def _check_args(args) -> str:
+    """Refuse an empty instruction and an action budget below 1 (InputError); returns the sensor
+    profile's name."""
     if not args.instruction.strip():
         raise InputError("the instruction is empty")
     sensor = sensor_name(args)
     if isinstance(args.max_actions, bool) or args.max_actions < 1:
         raise InputError("--max-actions must be at least 1")
+    return sensor
+
+
+def _target_category(args, pipe: Pipeline) -> str:
+    """The category the scene must hold so that the instruction has a right answer: ``--object``,
+    else what the reasoner infers from the instruction among all categories."""
+    from ..sim.objects import CATEGORIES, canonical_category
+
+    if args.object:
+        return canonical_category(args.object)
+    a0 = pipe.reasoner.reason(args.instruction, None, sorted(CATEGORIES))
+    return canonical_category(a0.object)
+
+
+def run(args) -> int:
+    """``affordgrasp demo``: build the scene for the instruction, plan, execute, write the outputs.
+    Returns 0 on success, 1 when no grasp was found or the grasp failed."""
+    from ..sim.scenes import make_scene
+    from ..sim.world import WorldConfig
+
+    t_start = time.perf_counter()
+    sensor = _check_args(args)
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     cfg = PipelineConfig.for_method(args.method, reasoner=args.reasoner, grounder="oracle", grasp=args.grasp)
     pipe = Pipeline(cfg)
-
-    # Which object does the scene need so that the instruction has a right answer?
-    if args.object:
-        target_cat = canonical_category(args.object)
-    else:
-        a0 = pipe.reasoner.reason(args.instruction, None, sorted(CATEGORIES))
-        target_cat = canonical_category(a0.object)
+    target_cat = _target_category(args, pipe)
     print(f"scene: {args.setting}, target category {target_cat!r} (seed {args.seed}), sensor {sensor}")
     scene = make_scene(args.setting, target_cat, args.seed, WorldConfig(sensor=sensor))
     try:
-        render = scene.render()
-        obs = render.observation
-        visible = sorted({render.labels[i] for i in np.unique(render.instance_mask) if i in render.labels})
-        print(f"objects in view: {', '.join(visible)}")
-        ctx = {"instance_mask": render.instance_mask, "part_masks": render.part_masks, "labels": render.labels,
-               "target_instance": scene.target.instance_id}
-        robot = scene.world.robot
-        T_wc = obs.T_world_camera
-        if args.max_actions > 1:
-            return _run_multi(args, scene, pipe, cfg, out, sensor, target_cat, t_start)
-        result = pipe.plan(obs, args.instruction, visible, grounding_context=ctx,
-                           extra={"reachable": make_reachable(scene, T_wc, observation=obs)})
-        a = result.affordance
-        print(f"instruction: {args.instruction!r}")
-        if a is not None:
-            print(f"task: {a.task}\nobject: {a.object}\npart: {a.part}\naffordance: {a.affordance}")
-            print(f"reasoning: {a.reasoning}")
-        title = f"{args.instruction!r} -> {a.object} / {a.part}" if a else args.instruction
-        paths = write_plan_outputs(result, out, title=title)
-        timings = {k: round(v, 1) for k, v in result.timings_ms.items()}
-        if not result.ok:
-            print(f"no grasp: {result.message}")
-            (out / "outcome.json").write_text(json.dumps({"success": False, "failure": result.failure,
-                                                          "message": result.message, "sensor": sensor}, indent=2))
-            return 1
-        g = result.grasps
-        Tw = result.T_world_grasp
-        print(f"grasp ({cfg.grasp} + {cfg.selector}): centre (world) "
-              f"{np.round(Tw[:3, 3] + 0.1034 * Tw[:3, 2], 3).tolist()} m, approach {np.round(Tw[:3, 2], 2).tolist()}, "
-              f"width {g.width_m[0] * 100:.1f} cm, score {g.score[0]:.2f} ({result.n_proposed} proposed)")
-        frames: list[np.ndarray] = []
-        on_frame = None
-        if not args.no_gif:
-            from ..sim.camera import SimCamera
-
-            cam = scene.world.camera
-            cam_small = SimCamera(cam.eye_world, cam.target_world, 320, 240, cam.hfov_deg)
-
-            def on_frame():
-                frames.append(cam_small.render(scene.world.client).rgb)
-
-            robot.step_hook, robot.step_hook_every = on_frame, 30
-
-        t0 = time.perf_counter()
-        outcome = execute_grasp(scene, Tw, float(g.width_m[0]), on_frame=on_frame)
-        robot.step_hook = None
-        timings["execute"] = round((time.perf_counter() - t0) * 1e3, 1)
-        if frames:
-            write_gif(out / "execution.gif", frames, fps=12)
-            paths["gif"] = out / "execution.gif"
-        verdict = "SUCCESS" if outcome.success else f"FAILED ({outcome.failure})"
-        print(f"outcome: {verdict}: lifted={outcome.lifted}, both fingers on target="
-              f"{outcome.both_fingers_contact}, on part={outcome.on_part}, others disturbed={outcome.others_disturbed}")
-        print(f"timings (ms): {timings}")
-        doc = {"instruction": args.instruction, "scene": {"setting": args.setting, "target": target_cat,
-                                                          "seed": args.seed, "sensor": sensor},
-               "backends": cfg.backends(), "outcome": outcome.to_dict(), "timings_ms": timings}
-        (out / "outcome.json").write_text(json.dumps(doc, indent=2, default=str))
-        print("wrote: " + ", ".join(str(p) for p in paths.values()) + f", {out / 'outcome.json'}")
-        print(f"done in {time.perf_counter() - t_start:.1f} s (backends: reasoner={cfg.reasoner}, "
-              f"grounder=oracle (simulator ground truth), grasp={cfg.grasp}, selector={cfg.selector})")
-        return 0
+        return _observe_and_plan(_Demo(args, scene, pipe, cfg, out, sensor, target_cat, t_start))
     finally:
         scene.world.close()
+
+
+def _observe_and_plan(d: _Demo) -> int:
+    """Render the scene, then run the multi-action loop (``--max-actions`` > 1) or plan one grasp
+    with oracle grounding and the arm's reachability, print the inferred task, object and part,
+    and write the plan's outputs; a plan without a grasp writes outcome.json and returns 1."""
+    from ..io import write_plan_outputs
+    from ..sim.execution import make_reachable
+
+    args, scene = d.args, d.scene
+    render = scene.render()
+    obs = render.observation
+    visible = sorted({render.labels[i] for i in np.unique(render.instance_mask) if i in render.labels})
+    print(f"objects in view: {', '.join(visible)}")
+    ctx = {"instance_mask": render.instance_mask, "part_masks": render.part_masks, "labels": render.labels,
+           "target_instance": scene.target.instance_id}
+    T_wc = obs.T_world_camera
+    if args.max_actions > 1:
+        return _run_multi(args, scene, d.pipe, d.cfg, d.out, d.sensor, d.target_cat, d.t_start)
+    result = d.pipe.plan(obs, args.instruction, visible, grounding_context=ctx,
+                         extra={"reachable": make_reachable(scene, T_wc, observation=obs)})
+    a = result.affordance
+    print(f"instruction: {args.instruction!r}")
+    if a is not None:
+        print(f"task: {a.task}\nobject: {a.object}\npart: {a.part}\naffordance: {a.affordance}")
+        print(f"reasoning: {a.reasoning}")
+    title = f"{args.instruction!r} -> {a.object} / {a.part}" if a else args.instruction
+    paths = write_plan_outputs(result, d.out, title=title)
+    timings = {k: round(v, 1) for k, v in result.timings_ms.items()}
+    if not result.ok:
+        print(f"no grasp: {result.message}")
+        (d.out / "outcome.json").write_text(json.dumps({"success": False, "failure": result.failure,
+                                                        "message": result.message, "sensor": d.sensor}, indent=2))
+        return 1
+    return _execute(d, result, paths, timings)
+
+
+def _execute(d: _Demo, result, paths: dict, timings: dict[str, float]) -> int:
+    """Print the chosen grasp, execute it on the simulated robot (recording execution.gif unless
+    ``--no-gif``), print the outcome and the timings, write outcome.json. Returns 0 on success."""
+    from ..sim.execution import execute_grasp
+    from ..viz import write_gif
+
+    args, cfg, out, robot = d.args, d.cfg, d.out, d.scene.world.robot
+    g = result.grasps
+    Tw = result.T_world_grasp
+    print(f"grasp ({cfg.grasp} + {cfg.selector}): centre (world) "
+          f"{np.round(Tw[:3, 3] + 0.1034 * Tw[:3, 2], 3).tolist()} m, approach {np.round(Tw[:3, 2], 2).tolist()}, "
+          f"width {g.width_m[0] * 100:.1f} cm, score {g.score[0]:.2f} ({result.n_proposed} proposed)")
+    frames, on_frame = ([], None) if args.no_gif else _gif_recorder(d.scene, robot)
+    t0 = time.perf_counter()
+    outcome = execute_grasp(d.scene, Tw, float(g.width_m[0]), on_frame=on_frame)
+    robot.step_hook = None
+    timings["execute"] = round((time.perf_counter() - t0) * 1e3, 1)
+    if frames:
+        write_gif(out / "execution.gif", frames, fps=12)
+        paths["gif"] = out / "execution.gif"
+    verdict = "SUCCESS" if outcome.success else f"FAILED ({outcome.failure})"
+    print(f"outcome: {verdict}: lifted={outcome.lifted}, both fingers on target="
+          f"{outcome.both_fingers_contact}, on part={outcome.on_part}, others disturbed={outcome.others_disturbed}")
+    print(f"timings (ms): {timings}")
+    doc = {"instruction": args.instruction, "scene": {"setting": args.setting, "target": d.target_cat,
+                                                      "seed": args.seed, "sensor": d.sensor},
+           "backends": cfg.backends(), "outcome": outcome.to_dict(), "timings_ms": timings}
+    (out / "outcome.json").write_text(json.dumps(doc, indent=2, default=str))
+    print("wrote: " + ", ".join(str(p) for p in paths.values()) + f", {out / 'outcome.json'}")
+    print(f"done in {time.perf_counter() - d.t_start:.1f} s (backends: reasoner={cfg.reasoner}, "
+          f"grounder=oracle (simulator ground truth), grasp={cfg.grasp}, selector={cfg.selector})")
+    return 0
 
 
 def _gif_recorder(scene, robot):
