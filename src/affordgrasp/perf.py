@@ -150,17 +150,12 @@ def _progress(msg: str, quiet: bool) -> None:
         print(msg, file=sys.stderr, flush=True)
 
 
-def run_perf(config: PerfConfig | None = None, quiet: bool = False,
-             on_scene: Callable[[str], None] | None = None) -> dict[str, Any]:
-    """Run the benchmark of ``config``; returns the ``perf.json`` document."""
-    cfg = config or PerfConfig()
-    _one_thread()
+def _pipelines(cfg: PerfConfig) -> tuple[Any, Any, str | None]:
+    """The measured pipelines: (antipodal ``ours``, Contact-GraspNet or None, why it was skipped or
+    None). Contact-GraspNet is loaded only when ``cgn_scenes`` > 0; a missing extra or weights is a
+    note, not a failure."""
     from .pipeline import Pipeline, PipelineConfig
-    from .sim.execution import ExecConfig, execute_grasp, make_reachable
-    from .sim.scenes import make_scene
-    from .sim.world import WorldConfig
 
-    t_start = time.perf_counter()
     pipe = Pipeline(PipelineConfig.for_method("ours", reasoner="oracle", grounder="oracle", grasp="antipodal"))
     cgn_pipe, cgn_note = None, None
     if cfg.cgn_scenes > 0:
@@ -170,18 +165,68 @@ def run_perf(config: PerfConfig | None = None, quiet: bool = False,
             _ = cgn_pipe.generator  # load now: a missing extra is a note, not a failure
         except Exception as e:  # noqa: BLE001 - missing extra or weights: skipped with the reason
             cgn_pipe, cgn_note = None, f"contact_graspnet skipped: {type(e).__name__}: {str(e).splitlines()[0]}"
+    return pipe, cgn_pipe, cgn_note
 
-    # ------------------------------------------------------------------ plan path
-    # samples[(resolution, sensor, reach)][stage] -> list of ms
-    samples: dict[tuple[str, str, bool], dict[str, list[float]]] = {}
-    cgn_pairs: list[tuple[float, float]] = []
-    warmed = False
-    profiler = None
+
+@dataclass
+class _PlanPath:
+    """What the plan-path measurement gathers: ``samples[(resolution, sensor, reach)][stage]`` -> ms,
+    (antipodal, Contact-GraspNet) plan ms on the same clouds, the profiler and how many plans it saw,
+    and whether the warm-up plan has run."""
+
+    samples: dict[tuple[str, str, bool], dict[str, list[float]]] = field(default_factory=dict)
+    cgn_pairs: list[tuple[float, float]] = field(default_factory=list)
+    profiler: Any = None
+    n_profiled: int = 0
+    warmed: bool = False
+
+
+def _plan_scene(state: _PlanPath, cfg: PerfConfig, pipes: tuple[Any, Any], scene, res_name: str,
+                sensor: str) -> None:
+    """Time the plans of one scene: without and with the reachability check (the latter profiled
+    at 640x480 on the first sensor), and Contact-GraspNet on the same cloud while ``cgn_scenes``
+    allows; the first scene of the run is planned once beforehand to warm imports and caches."""
+    from .sim.execution import make_reachable
+
+    pipe, cgn_pipe = pipes
+    render = scene.render()
+    if not state.warmed:  # imports and first-call caches out of the numbers
+        _plan(pipe, scene, render, make_reachable(scene, render.observation.T_world_camera,
+                                                  observation=render.observation))
+        state.warmed = True
+    for reach in (False, True):
+        cb = make_reachable(scene, render.observation.T_world_camera,
+                            observation=render.observation) if reach else None
+        prof = state.profiler is not None and reach and res_name == "640x480" and \
+            sensor == cfg.sensors[0]
+        if prof:
+            state.profiler.enable()
+        try:
+            _, st = _plan(pipe, scene, render, cb)
+        finally:
+            if prof:
+                state.profiler.disable()
+                state.n_profiled += 1
+        d = state.samples.setdefault((res_name, sensor, reach), {})
+        for k, v in st.items():
+            d.setdefault(k, []).append(v)
+        if (cgn_pipe is not None and not reach and res_name == "640x480"
+                and sensor == cfg.sensors[0] and len(state.cgn_pairs) < cfg.cgn_scenes):
+            _, st_c = _plan(cgn_pipe, scene, render, None)
+            state.cgn_pairs.append((st["plan"], st_c["plan"]))
+
+
+def _measure_plan_path(cfg: PerfConfig, pipes: tuple[Any, Any], quiet: bool,
+                       on_scene: Callable[[str], None] | None) -> _PlanPath:
+    """Plan every perf scene (resolution x sensor x setting x object x seed), announcing each."""
+    from .sim.scenes import make_scene
+    from .sim.world import WorldConfig
+
+    state = _PlanPath()
     if cfg.profile:
         import cProfile
 
-        profiler = cProfile.Profile()
-    n_profiled = 0
+        state.profiler = cProfile.Profile()
     grids = [("640x480", 640, 480, cfg.seeds), ("1280x720", 1280, 720, cfg.hd_seeds)]
     for res_name, w, h, seeds in grids:
         for sensor in cfg.sensors:
@@ -195,37 +240,63 @@ def run_perf(config: PerfConfig | None = None, quiet: bool = False,
                         scene = make_scene(setting, obj, int(seed),
                                            WorldConfig(image_width=w, image_height=h, sensor=sensor))
                         try:
-                            render = scene.render()
-                            if not warmed:  # imports and first-call caches out of the numbers
-                                _plan(pipe, scene, render, make_reachable(scene, render.observation.T_world_camera,
-                                                                          observation=render.observation))
-                                warmed = True
-                            for reach in (False, True):
-                                cb = make_reachable(scene, render.observation.T_world_camera,
-                                                    observation=render.observation) if reach else None
-                                prof = profiler is not None and reach and res_name == "640x480" and \
-                                    sensor == cfg.sensors[0]
-                                if prof:
-                                    profiler.enable()
-                                try:
-                                    _, st = _plan(pipe, scene, render, cb)
-                                finally:
-                                    if prof:
-                                        profiler.disable()
-                                        n_profiled += 1
-                                d = samples.setdefault((res_name, sensor, reach), {})
-                                for k, v in st.items():
-                                    d.setdefault(k, []).append(v)
-                                if (cgn_pipe is not None and not reach and res_name == "640x480"
-                                        and sensor == cfg.sensors[0] and len(cgn_pairs) < cfg.cgn_scenes):
-                                    _, st_c = _plan(cgn_pipe, scene, render, None)
-                                    cgn_pairs.append((st["plan"], st_c["plan"]))
+                            _plan_scene(state, cfg, pipes, scene, res_name, sensor)
                         finally:
                             scene.close()
+    return state
 
-    # ------------------------------------------------------------------ episodes
-    ep_rows: list[dict[str, float]] = []
-    fast_cfg = ExecConfig()
+
+def _episode_row(cfg: PerfConfig, pipe, fast_cfg, setting: str, obj: str, seed: int) -> dict[str, Any]:
+    """One timed episode (scene build, render, plan with reachability, execute with the default
+    profile) and, with ``legacy_execution``, the same grasp executed with the ``legacy`` profile in
+    the same scene rebuilt. Returns the row of stage times (ms) and verdicts."""
+    from .sim.execution import execute_grasp, make_reachable
+    from .sim.scenes import make_scene
+    from .sim.world import WorldConfig
+
+    wcfg = WorldConfig(sensor=cfg.episode_sensor)
+    row: dict[str, Any] = {"setting": setting, "object": obj, "seed": int(seed)}
+    t0 = time.perf_counter()
+    scene = make_scene(setting, obj, int(seed), wcfg)
+    row["scene"] = (time.perf_counter() - t0) * 1e3
+    try:
+        t0 = time.perf_counter()
+        render = scene.render()
+        row["render"] = (time.perf_counter() - t0) * 1e3
+        t0 = time.perf_counter()
+        reach = make_reachable(scene, render.observation.T_world_camera, observation=render.observation)
+        res, _ = _plan(pipe, scene, render, reach)
+        row["plan"] = (time.perf_counter() - t0) * 1e3
+        if res.ok:
+            T, width = res.T_world_grasp, float(res.grasps.width_m[0])
+            t0 = time.perf_counter()
+            out = execute_grasp(scene, T, width, config=fast_cfg)
+            row["execute"] = (time.perf_counter() - t0) * 1e3
+            row["success"] = bool(out.success)
+        else:
+            row["execute"] = 0.0
+            row["success"] = False
+            T = None
+    finally:
+        scene.close()
+    if cfg.legacy_execution and T is not None:
+        scene = make_scene(setting, obj, int(seed), wcfg)
+        try:
+            scene.world.robot.home()
+            t0 = time.perf_counter()
+            out = execute_grasp(scene, T, width, config="legacy")
+            row["execute_legacy"] = (time.perf_counter() - t0) * 1e3
+            row["success_legacy"] = bool(out.success)
+        finally:
+            scene.close()
+    row["episode"] = sum(row[k] for k in EPISODE_STAGES)
+    return row
+
+
+def _measure_episodes(cfg: PerfConfig, pipe, fast_cfg, quiet: bool,
+                      on_scene: Callable[[str], None] | None) -> list[dict[str, Any]]:
+    """The timed episodes of every (setting, object, episode seed), announcing each."""
+    ep_rows: list[dict[str, Any]] = []
     for setting in cfg.settings:
         for obj in cfg.objects:
             for seed in cfg.episode_seeds:
@@ -233,46 +304,13 @@ def run_perf(config: PerfConfig | None = None, quiet: bool = False,
                 _progress(label, quiet)
                 if on_scene is not None:
                     on_scene(label)
-                wcfg = WorldConfig(sensor=cfg.episode_sensor)
-                row: dict[str, Any] = {"setting": setting, "object": obj, "seed": int(seed)}
-                t0 = time.perf_counter()
-                scene = make_scene(setting, obj, int(seed), wcfg)
-                row["scene"] = (time.perf_counter() - t0) * 1e3
-                try:
-                    t0 = time.perf_counter()
-                    render = scene.render()
-                    row["render"] = (time.perf_counter() - t0) * 1e3
-                    t0 = time.perf_counter()
-                    reach = make_reachable(scene, render.observation.T_world_camera, observation=render.observation)
-                    res, _ = _plan(pipe, scene, render, reach)
-                    row["plan"] = (time.perf_counter() - t0) * 1e3
-                    if res.ok:
-                        T, width = res.T_world_grasp, float(res.grasps.width_m[0])
-                        t0 = time.perf_counter()
-                        out = execute_grasp(scene, T, width, config=fast_cfg)
-                        row["execute"] = (time.perf_counter() - t0) * 1e3
-                        row["success"] = bool(out.success)
-                    else:
-                        row["execute"] = 0.0
-                        row["success"] = False
-                        T = None
-                finally:
-                    scene.close()
-                if cfg.legacy_execution and T is not None:
-                    scene = make_scene(setting, obj, int(seed), wcfg)
-                    try:
-                        scene.world.robot.home()
-                        t0 = time.perf_counter()
-                        out = execute_grasp(scene, T, width, config="legacy")
-                        row["execute_legacy"] = (time.perf_counter() - t0) * 1e3
-                        row["success_legacy"] = bool(out.success)
-                    finally:
-                        scene.close()
-                row["episode"] = sum(row[k] for k in EPISODE_STAGES)
-                ep_rows.append(row)
+                ep_rows.append(_episode_row(cfg, pipe, fast_cfg, setting, obj, seed))
+    return ep_rows
 
-    # ------------------------------------------------------------------ document
-    doc: dict[str, Any] = {"version": 1}
+
+def _headline(doc: dict[str, Any], cfg: PerfConfig, samples: dict, ep_rows: list[dict[str, Any]]) -> None:
+    """Fill the document's headline figures (plan and episode p50 / p95, the protocol estimate) and
+    their definitions."""
     main = samples.get(("640x480", cfg.sensors[0], False), {})
     main_reach = samples.get(("640x480", cfg.sensors[0], True), {})
     doc["plan_p50_ms"] = percentiles(main.get("plan", []))["p50"]
@@ -293,6 +331,12 @@ def run_perf(config: PerfConfig | None = None, quiet: bool = False,
                                            "free cores; the episodes here use the ours method with oracle "
                                            "reasoner and grounder (the protocol's knowledge reasoner adds its "
                                            "own time, and a one-off model load per worker)")
+
+
+def _stage_blocks(doc: dict[str, Any], cfg: PerfConfig, samples: dict, ep_rows: list[dict[str, Any]],
+                  fast_cfg) -> None:
+    """Fill the per-stage percentiles of the plan path and the episodes, and the legacy
+    execution's comparison on the same episodes."""
     doc["plan"] = {f"{r}/{s}/{'reach' if re else 'no_reach'}": {k: percentiles(v) for k, v in d.items()}
                    for (r, s, re), d in samples.items()}
     doc["episode"] = {k: percentiles([r.get(k) for r in ep_rows]) for k in (*EPISODE_STAGES, "episode")}
@@ -307,18 +351,26 @@ def run_perf(config: PerfConfig | None = None, quiet: bool = False,
             doc["execute_speedup_p50"] = round(float(np.median([r["execute_legacy"] for r in leg]))
                                                / max(1e-9, float(np.median([r["execute"] for r in leg]))), 2)
             doc["execute_same_outcome"] = f"{sum(r['success'] == r['success_legacy'] for r in leg)}/{len(leg)}"
-    if cgn_pairs:
-        a = np.asarray(cgn_pairs, float)
+
+
+def _cgn_and_profile(doc: dict[str, Any], cfg: PerfConfig, plan: _PlanPath, cgn_note: str | None) -> None:
+    """Fill the Contact-GraspNet comparison (or why it was skipped) and the plan path's profile."""
+    if plan.cgn_pairs:
+        a = np.asarray(plan.cgn_pairs, float)
         doc["contact_graspnet"] = {"plan_ms": percentiles(a[:, 1]), "antipodal_plan_ms": percentiles(a[:, 0]),
                                    "antipodal_over_cgn_p50": round(float(np.median(a[:, 0]) / np.median(a[:, 1])), 4),
                                    "cgn_over_antipodal_p50": round(float(np.median(a[:, 1]) / np.median(a[:, 0])), 2),
-                                   "clouds": len(cgn_pairs)}
+                                   "clouds": len(plan.cgn_pairs)}
     elif cgn_note or cfg.cgn_scenes == 0:
         doc["contact_graspnet"] = {"skipped": cgn_note or "cgn_scenes = 0"}
-    if profiler is not None and n_profiled:
-        doc["plan_profile"] = profile_rows(profiler, n_profiled, cfg.profile_top)
-        doc["plan_profile_cumulative"] = profile_rows(profiler, n_profiled, cfg.profile_top, by="cum")
-        doc["plan_profile_plans"] = n_profiled
+    if plan.profiler is not None and plan.n_profiled:
+        doc["plan_profile"] = profile_rows(plan.profiler, plan.n_profiled, cfg.profile_top)
+        doc["plan_profile_cumulative"] = profile_rows(plan.profiler, plan.n_profiled, cfg.profile_top, by="cum")
+        doc["plan_profile_plans"] = plan.n_profiled
+
+
+def _run_facts(doc: dict[str, Any], cfg: PerfConfig, ep_rows: list[dict[str, Any]], t_start: float) -> None:
+    """Fill the episode rows, the peak memory, the machine, the configuration and the wall time."""
     doc["episodes"] = [{k: (round(v, 1) if isinstance(v, float) else v) for k, v in r.items()} for r in ep_rows]
     doc["peak_rss_mb"] = peak_rss_mb()
     doc["machine"] = {"python": platform.python_version(), "cpus": os.cpu_count(),
@@ -328,6 +380,26 @@ def run_perf(config: PerfConfig | None = None, quiet: bool = False,
                      "objects": list(cfg.objects), "settings": list(cfg.settings),
                      "episode_seeds": list(cfg.episode_seeds)}
     doc["wall_s"] = round(time.perf_counter() - t_start, 1)
+
+
+def run_perf(config: PerfConfig | None = None, quiet: bool = False,
+             on_scene: Callable[[str], None] | None = None) -> dict[str, Any]:
+    """Run the benchmark of ``config``; returns the ``perf.json`` document."""
+    cfg = config or PerfConfig()
+    _one_thread()
+    from .sim.execution import ExecConfig
+
+    t_start = time.perf_counter()
+    pipe, cgn_pipe, cgn_note = _pipelines(cfg)
+    plan = _measure_plan_path(cfg, (pipe, cgn_pipe), quiet, on_scene)
+    fast_cfg = ExecConfig()
+    ep_rows = _measure_episodes(cfg, pipe, fast_cfg, quiet, on_scene)
+
+    doc: dict[str, Any] = {"version": 1}
+    _headline(doc, cfg, plan.samples, ep_rows)
+    _stage_blocks(doc, cfg, plan.samples, ep_rows, fast_cfg)
+    _cgn_and_profile(doc, cfg, plan, cgn_note)
+    _run_facts(doc, cfg, ep_rows, t_start)
     return doc
 
 
