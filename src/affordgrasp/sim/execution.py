@@ -205,6 +205,85 @@ def observed_obstacles(observation, table_z: float, above_m: float = 0.015, voxe
     return voxel_downsample(pts, voxel_m) if len(pts) else pts
 
 
+def _obstacle_array(world, observation, obstacles_world) -> np.ndarray | None:
+    """The finite obstacle points (N, 3, world frame) of :func:`make_reachable`: ``obstacles_world``,
+    else the observation's points above the table; None when there are none."""
+    obst = None
+    if obstacles_world is None and observation is not None:
+        obstacles_world = observed_obstacles(observation, world.table_z)
+    if obstacles_world is not None:
+        obst = np.asarray(obstacles_world, dtype=float).reshape(-1, 3)
+        obst = obst[np.all(np.isfinite(obst), axis=1)]
+        if len(obst) == 0:
+            obst = None
+    return obst
+
+
+class _ArmClearance:
+    """The clearance test of :func:`make_reachable`, called with joint angles ``q``: the arm clear
+    of the table, and ``check_links`` (+ the call's ``extra_links``) clear of the observed
+    obstacles. Link collision hulls are looked up once per instance; the arm's joint state is
+    restored after each test."""
+
+    def __init__(self, robot, client: int, table_id: int | None, obst: np.ndarray | None,
+                 table_margin_m: float, obstacle_margin_m: float, check_links: tuple[int, ...]):
+        self.robot, self.client, self.table_id, self.obst = robot, client, table_id, obst
+        self.table_margin_m, self.obstacle_margin_m, self.check_links = table_margin_m, obstacle_margin_m, check_links
+        self.arm = tuple(robot.arm_joints)
+        self.hulls: dict[int, np.ndarray | None] = {}  # link -> facet planes, looked up once per callback
+        self.zero_dq = [[0.0]] * len(self.arm)
+
+    def __call__(self, q: np.ndarray, extra_links: tuple[int, ...] = ()) -> bool:
+        """At joint angles ``q``: arm clear of the table, and ``check_links`` + ``extra_links``
+        clear of the observed obstacles."""
+        robot, client, arm = self.robot, self.client, self.arm
+        if self.table_id is None and self.obst is None:
+            return True
+        saved = [[s[0]] for s in p.getJointStates(robot.body_id, arm, physicsClientId=client)]
+        try:
+            p.resetJointStatesMultiDof(robot.body_id, arm, targetValues=[[float(v)] for v in q],
+                                       targetVelocities=self.zero_dq, physicsClientId=client)
+            if self.table_id is not None and self._near_table():
+                return False
+            if self.obst is not None:
+                for link in tuple(self.check_links) + tuple(extra_links):
+                    if self._link_hits_obstacles(link):
+                        return False
+            return True
+        finally:
+            p.resetJointStatesMultiDof(robot.body_id, arm, targetValues=saved, targetVelocities=self.zero_dq,
+                                       physicsClientId=client)
+
+    def _near_table(self) -> bool:
+        """True when an arm link 2-7 is within ``table_margin_m`` of the table (in the current state)."""
+        robot = self.robot
+        pts = p.getClosestPoints(robot.body_id, self.table_id, self.table_margin_m, physicsClientId=self.client)
+        # arm links 2-7 only: links 0-1 stand on the table; the hand and fingers are the
+        # generator's business (they may come close to the table for flat objects)
+        return any(2 <= c[3] < robot.hand_link for c in pts)
+
+    def _link_hits_obstacles(self, link: int) -> bool:
+        """True when an obstacle point lies within ``obstacle_margin_m`` of ``link``'s collision hull
+        (or near its box, for a link without a hull) in the current state."""
+        robot, client, obst, margin = self.robot, self.client, self.obst, self.obstacle_margin_m
+        lo, hi = p.getAABB(robot.body_id, link, physicsClientId=client)
+        near = obst[np.all((obst >= np.asarray(lo) - margin)
+                           & (obst <= np.asarray(hi) + margin), axis=1)]
+        if len(near) == 0:
+            return False
+        if link not in self.hulls:
+            self.hulls[link] = _link_hull(client, robot.body_id, link)
+        planes = self.hulls[link]
+        if planes is None:
+            return True  # no shape to test against: its box is all we know
+        st = p.getLinkState(robot.body_id, link, computeForwardKinematics=True,
+                            physicsClientId=client)
+        R = np.asarray(p.getMatrixFromQuaternion(st[1]), float).reshape(3, 3)
+        local = (near - np.asarray(st[0], float)) @ R
+        # within the margin of every facet plane: inside the hull grown by the margin
+        return bool(np.any(np.max(local @ planes[:, :3].T + planes[:, 3], axis=1) < margin))
+
+
 def make_reachable(scene, T_world_camera: np.ndarray, pregrasp_m: float = 0.10,
                    table_margin_m: float = 0.003, observation=None, obstacles_world: np.ndarray | None = None,
                    obstacle_margin_m: float = 0.01, check_links: tuple[int, ...] = ARM_CHECK_LINKS,
@@ -229,59 +308,9 @@ def make_reachable(scene, T_world_camera: np.ndarray, pregrasp_m: float = 0.10,
     client = world.client
     table_id = getattr(world, "table_id", None)
     T_wc = np.asarray(T_world_camera, dtype=float)
-    arm = tuple(robot.arm_joints)
-
-    obst = None
-    if obstacles_world is None and observation is not None:
-        obstacles_world = observed_obstacles(observation, world.table_z)
-    if obstacles_world is not None:
-        obst = np.asarray(obstacles_world, dtype=float).reshape(-1, 3)
-        obst = obst[np.all(np.isfinite(obst), axis=1)]
-        if len(obst) == 0:
-            obst = None
-
+    obst = _obstacle_array(world, observation, obstacles_world)
     hand_links = (robot.hand_link,) + tuple(robot.finger_links)
-    hulls: dict[int, np.ndarray | None] = {}  # link -> facet planes, looked up once per callback
-    zero_dq = [[0.0]] * len(arm)
-
-    def clear(q: np.ndarray, extra_links: tuple[int, ...] = ()) -> bool:
-        """At joint angles ``q``: arm clear of the table, and ``check_links`` + ``extra_links``
-        clear of the observed obstacles."""
-        if table_id is None and obst is None:
-            return True
-        saved = [[s[0]] for s in p.getJointStates(robot.body_id, arm, physicsClientId=client)]
-        try:
-            p.resetJointStatesMultiDof(robot.body_id, arm, targetValues=[[float(v)] for v in q],
-                                       targetVelocities=zero_dq, physicsClientId=client)
-            if table_id is not None:
-                pts = p.getClosestPoints(robot.body_id, table_id, table_margin_m, physicsClientId=client)
-                # arm links 2-7 only: links 0-1 stand on the table; the hand and fingers are the
-                # generator's business (they may come close to the table for flat objects)
-                if any(2 <= c[3] < robot.hand_link for c in pts):
-                    return False
-            if obst is not None:
-                for link in tuple(check_links) + tuple(extra_links):
-                    lo, hi = p.getAABB(robot.body_id, link, physicsClientId=client)
-                    near = obst[np.all((obst >= np.asarray(lo) - obstacle_margin_m)
-                                       & (obst <= np.asarray(hi) + obstacle_margin_m), axis=1)]
-                    if len(near) == 0:
-                        continue
-                    if link not in hulls:
-                        hulls[link] = _link_hull(client, robot.body_id, link)
-                    planes = hulls[link]
-                    if planes is None:
-                        return False  # no shape to test against: its box is all we know
-                    st = p.getLinkState(robot.body_id, link, computeForwardKinematics=True,
-                                        physicsClientId=client)
-                    R = np.asarray(p.getMatrixFromQuaternion(st[1]), float).reshape(3, 3)
-                    local = (near - np.asarray(st[0], float)) @ R
-                    # within the margin of every facet plane: inside the hull grown by the margin
-                    if np.any(np.max(local @ planes[:, :3].T + planes[:, 3], axis=1) < obstacle_margin_m):
-                        return False
-            return True
-        finally:
-            p.resetJointStatesMultiDof(robot.body_id, arm, targetValues=saved, targetVelocities=zero_dq,
-                                       physicsClientId=client)
+    clear = _ArmClearance(robot, client, table_id, obst, table_margin_m, obstacle_margin_m, check_links)
 
     def reachable(T_camera_grasp: np.ndarray) -> bool:
         T_w = T_wc @ np.asarray(T_camera_grasp, dtype=float)
@@ -346,58 +375,57 @@ def execute_grasp(scene, T_world_grasp: np.ndarray, width_m: float | None = None
             world.robot.time_step_s = robot_dt
 
 
-def _execute(scene, T: np.ndarray, width_m: float | None, cfg: ExecConfig,
-             on_frame: Callable[[], None] | None, iters: int) -> Outcome:
-    world = scene.world
-    robot = world.robot
-    client = world.client
-    target = scene.target
-    tid = target.body_id
-    others = [o.body_id for o in scene.objects if o.body_id != tid]
-    all_ids = [tid, *others]
-    table_id = getattr(world, "table_id", None)
-    part_links = target.parts.get(target.task_part, [])
-    fingers = tuple(int(f) for f in robot.finger_links)
-    details: dict = {"phase": "start"}
+class _Execution:
+    """What one grasp execution carries through its phases: the scene's bodies (target, others,
+    table), the target's task-part links, the finger links, the ``details`` being filled, and the
+    objects' positions at the start (for the displacement checks and the judge)."""
 
-    def frame():
-        if on_frame is not None:
-            on_frame()
+    def __init__(self, scene, cfg: ExecConfig, on_frame: Callable[[], None] | None, iters: int):
+        world = scene.world
+        self.scene, self.cfg, self.on_frame, self.iters = scene, cfg, on_frame, iters
+        self.world = world
+        self.robot = world.robot
+        self.client = world.client
+        self.target = scene.target
+        self.tid = self.target.body_id
+        self.others = [o.body_id for o in scene.objects if o.body_id != self.tid]
+        self.all_ids = [self.tid, *self.others]
+        self.table_id = getattr(world, "table_id", None)
+        self.part_links = self.target.parts.get(self.target.task_part, [])
+        self.fingers = tuple(int(f) for f in self.robot.finger_links)
+        self.details: dict = {"phase": "start"}
+        self.pos0 = body_positions(self.client, self.all_ids)
+        self.z0 = {b: float(v[2]) for b, v in self.pos0.items()}
 
-    def moved() -> dict[int, float]:
-        now = body_positions(client, all_ids)
-        return {b: float(np.linalg.norm(now[b] - pos0[b])) for b in all_ids}
+    def frame(self) -> None:
+        """Call ``on_frame`` (when given)."""
+        if self.on_frame is not None:
+            self.on_frame()
 
-    def fail(reason: str, **info) -> Outcome:
-        details.update(info)
-        details["held_object"] = None
-        return Outcome(False, failure=reason, details=details)
+    def moved(self) -> dict[int, float]:
+        """How far each object has moved since the start (metres, by body id)."""
+        now = body_positions(self.client, self.all_ids)
+        return {b: float(np.linalg.norm(now[b] - self.pos0[b])) for b in self.all_ids}
 
-    pos0 = body_positions(client, all_ids)
-    z0 = {b: float(v[2]) for b, v in pos0.items()}
+    def fail(self, reason: str, **info) -> Outcome:
+        """The failed Outcome for ``reason``, ``info`` added to the details (nothing held)."""
+        self.details.update(info)
+        self.details["held_object"] = None
+        return Outcome(False, failure=reason, details=self.details)
 
-    approach = T[:3, 2] / np.linalg.norm(T[:3, 2])
-    T_pre = _translate(T, -cfg.pregrasp_m * approach)
-    T_above = np.array(T_pre)
-    T_above[2, 3] = max(T_pre[2, 3], world.table_z + cfg.transit_height_m)
-    q_grasp = robot.solve_ik(T)
-    q_pre = robot.solve_ik(T_pre, seed=q_grasp) if q_grasp is not None else None
-    if q_grasp is None or q_pre is None:
-        return fail("unreachable", phase="ik", ik_grasp=q_grasp is not None, ik_pregrasp=q_pre is not None)
-    q_above = robot.solve_ik(T_above, seed=q_pre)
+    def rest(self) -> None:
+        """Put the objects at rest to sleep (``sleep_resting``)."""
+        if self.cfg.sleep_resting:
+            wc = self.world.config
+            _sleep_resting(self.client, self.all_ids, wc.settle_lin_speed_m_s, wc.settle_ang_speed_rad_s)
 
-    opening = GRIPPER_MAX_WIDTH_M if width_m is None or not np.isfinite(width_m) else \
-        float(np.clip(width_m + 2 * cfg.open_margin_m, 0.0, GRIPPER_MAX_WIDTH_M))
-    wc = world.config
 
-    def rest():
-        if cfg.sleep_resting:
-            _sleep_resting(client, all_ids, wc.settle_lin_speed_m_s, wc.settle_ang_speed_rad_s)
-
-    rest()
-    robot.open_gripper(opening, max_time_s=cfg.open_max_s)
-    # transit: joint-space to above the pre-grasp (or straight to it), then straight down to it
-    details["phase"] = "transit"
+def _transit(run: _Execution, T_pre: np.ndarray, q_pre, q_above) -> Outcome | None:
+    """Joint-space transit (via the ready pose) to above the pre-grasp and straight down to it, or
+    straight to it when there is no IK above it; the collision Outcome when an object moved too
+    far, else None."""
+    cfg, robot, client = run.cfg, run.robot, run.client
+    run.details["phase"] = "transit"
     if cfg.transit_solver_iterations is not None:
         p.setPhysicsEngineParameter(numSolverIterations=int(cfg.transit_solver_iterations), physicsClientId=client)
     try:
@@ -412,42 +440,62 @@ def _execute(scene, T: np.ndarray, width_m: float | None, cfg: ExecConfig,
             robot.move_joints(q_pre, max_time_s=cfg.transit_max_s, speed_rad_s=cfg.joint_speed_rad_s)
     finally:
         if cfg.transit_solver_iterations is not None:
-            p.setPhysicsEngineParameter(numSolverIterations=iters, physicsClientId=client)
-    frame()
-    disp = moved()
+            p.setPhysicsEngineParameter(numSolverIterations=run.iters, physicsClientId=client)
+    run.frame()
+    disp = run.moved()
     if max(disp.values()) > cfg.moved_tol_m:
-        return fail("collision", phase="transit", moved_m={int(b): round(v, 4) for b, v in disp.items() if v > 0.005})
-    # approach
-    details["phase"] = "approach"
-    rest()
+        return run.fail("collision", phase="transit",
+                        moved_m={int(b): round(v, 4) for b, v in disp.items() if v > 0.005})
+    return None
+
+
+def _approach(run: _Execution, T: np.ndarray) -> Outcome | None:
+    """Straight-line approach from the pre-grasp to the grasp; the collision Outcome when an object
+    moved too far, the hand touched the table or was blocked short of the grasp, else None."""
+    cfg, robot = run.cfg, run.robot
+    run.details["phase"] = "approach"
+    run.rest()
     ok = robot.move_to(T, max_time_s=cfg.pregrasp_m / cfg.approach_speed_m_s + cfg.motion_extra_s, linear=True,
                        speed_m_s=cfg.approach_speed_m_s, pos_tol_m=cfg.reach_tol_m)
-    frame()
-    disp = moved()
+    run.frame()
+    disp = run.moved()
     err = float(np.linalg.norm(robot.T_world_grasp()[:3, 3] - T[:3, 3]))
-    details["approach_error_m"] = round(err, 4)
+    run.details["approach_error_m"] = round(err, 4)
     if max(disp.values()) > cfg.moved_tol_m:
-        return fail("collision", phase="approach", moved_m={int(b): round(v, 4) for b, v in disp.items() if v > 0.005})
-    if table_id is not None and _touching(client, robot.body_id, table_id):
-        return fail("collision", phase="approach", touched="table")
+        return run.fail("collision", phase="approach",
+                        moved_m={int(b): round(v, 4) for b, v in disp.items() if v > 0.005})
+    if run.table_id is not None and _touching(run.client, robot.body_id, run.table_id):
+        return run.fail("collision", phase="approach", touched="table")
     if not ok and err > cfg.reach_tol_m:
-        return fail("collision", phase="approach", blocked=True)
+        return run.fail("collision", phase="approach", blocked=True)
+    return None
+
+
+def _close_and_lift(run: _Execution) -> None:
+    """Close the fingers by force, let the contacts settle, then lift straight up keeping the
+    orientation."""
+    cfg, robot, details = run.cfg, run.robot, run.details
     # close by force, let the contacts settle
     details["phase"] = "close"
     details["closed_width_m"] = round(robot.close_gripper(cfg.force_n, max_time_s=cfg.close_max_s), 4)
     if cfg.settle_s > 0:
         for _ in range(robot.steps_for(cfg.settle_s)):
-            p.stepSimulation(physicsClientId=client)
-    frame()
+            p.stepSimulation(physicsClientId=run.client)
+    run.frame()
     # lift straight up, keeping the orientation
     details["phase"] = "lift"
     T_lift = _translate(robot.T_world_grasp(), np.array([0.0, 0.0, cfg.lift_m]))
     robot.move_to(T_lift, max_time_s=cfg.lift_m / cfg.lift_speed_m_s + cfg.motion_extra_s, linear=True,
                   speed_m_s=cfg.lift_speed_m_s)
-    frame()
-    # hold, sampling the contacts at evenly spaced instants (the last at the end)
-    details["phase"] = "hold"
-    rest()
+    run.frame()
+
+
+def _hold_and_judge(run: _Execution) -> Outcome:
+    """Hold, sampling the finger contacts at evenly spaced instants (the last at the end), judge
+    the grasp, and name the object the fingers hold at the end (``held_object``)."""
+    cfg, robot, client, tid, others, fingers = run.cfg, run.robot, run.client, run.tid, run.others, run.fingers
+    run.details["phase"] = "hold"
+    run.rest()
     n_hold = round(cfg.hold_s / robot.time_step_s)
     n_s = int(cfg.hold_samples)
     marks = {round(n_hold * (k + 1) / n_s) for k in range(n_s)}
@@ -456,19 +504,50 @@ def _execute(scene, T: np.ndarray, width_m: float | None, cfg: ExecConfig,
         p.stepSimulation(physicsClientId=client)
         if step in marks:
             samples.append(sample_hold(client, robot.body_id, fingers, tid, others, step * robot.time_step_s))
-            frame()
+            run.frame()
     if not samples:
         samples.append(sample_hold(client, robot.body_id, fingers, tid, others, 0.0))
-    outcome = judge(tid, part_links, others, z0, samples, fingers, cfg.lift_min_m, cfg.others_max_m, details)
+    outcome = judge(tid, run.part_links, others, run.z0, samples, fingers, cfg.lift_min_m, cfg.others_max_m,
+                    run.details)
     last = samples[-1]
     held = None
     if all(last.finger_links_on_target.get(f) for f in fingers):
-        held = target.category
+        held = run.target.category
     else:
-        for o in scene.objects:
+        for o in run.scene.objects:
             if o.body_id != tid and all(o.body_id in last.finger_touches_other.get(f, ()) for f in fingers):
                 held = o.category
                 break
     outcome.details["held_object"] = held
     outcome.details["phase"] = "done"
     return outcome
+
+
+def _execute(scene, T: np.ndarray, width_m: float | None, cfg: ExecConfig,
+             on_frame: Callable[[], None] | None, iters: int) -> Outcome:
+    """The phases of :func:`execute_grasp` (its physics settings already applied): IK of the grasp,
+    the pre-grasp and the point above it, open, transit, approach, close, lift, hold, judge."""
+    run = _Execution(scene, cfg, on_frame, iters)
+    robot = run.robot
+    approach = T[:3, 2] / np.linalg.norm(T[:3, 2])
+    T_pre = _translate(T, -cfg.pregrasp_m * approach)
+    T_above = np.array(T_pre)
+    T_above[2, 3] = max(T_pre[2, 3], run.world.table_z + cfg.transit_height_m)
+    q_grasp = robot.solve_ik(T)
+    q_pre = robot.solve_ik(T_pre, seed=q_grasp) if q_grasp is not None else None
+    if q_grasp is None or q_pre is None:
+        return run.fail("unreachable", phase="ik", ik_grasp=q_grasp is not None, ik_pregrasp=q_pre is not None)
+    q_above = robot.solve_ik(T_above, seed=q_pre)
+
+    opening = GRIPPER_MAX_WIDTH_M if width_m is None or not np.isfinite(width_m) else \
+        float(np.clip(width_m + 2 * cfg.open_margin_m, 0.0, GRIPPER_MAX_WIDTH_M))
+    run.rest()
+    robot.open_gripper(opening, max_time_s=cfg.open_max_s)
+    # transit: joint-space to above the pre-grasp (or straight to it), then straight down to it
+    failed = _transit(run, T_pre, q_pre, q_above)
+    if failed is None:
+        failed = _approach(run, T)
+    if failed is not None:
+        return failed
+    _close_and_lift(run)
+    return _hold_and_judge(run)
