@@ -328,6 +328,249 @@ _UNITS = {
 }
 
 
+_PLAN_RESPONSES = {
+    200: {"description": "the grasp.json document: affordance, grasp (T_camera_grasp 4x4, "
+                         "center_camera in metres, width_m in metres, score in [0, 1], "
+                         "T_world_grasp when the camera pose is known), timings_ms per stage "
+                         "(milliseconds)"},
+    400: {"description": "bad input (`error` says what, `field` which form field)"},
+    401: {"description": "a bearer token is required"},
+    408: {"description": "the request body arrived too slowly"},
+    413: {"description": "the request or one file is too large"},
+    422: {"description": "no grasp found (the document is included), or a bad form field"},
+    503: {"description": "the queue is full; retry after `Retry-After` seconds"},
+    504: {"description": "planning ran past the time limit"}}
+
+
+def _api_description(limits: ServiceLimits) -> str:
+    """The OpenAPI description of the app: what it does, its frames, its errors and its limits."""
+    return (
+        "Task-oriented grasp planning: an instruction and one RGB-D frame in, one 6-DoF grasp on the "
+        "right part of the right object out. Frames: camera = OpenCV optical frame (x right, y down, "
+        "z forward), metres; gripper = origin at the hand base, +z approach, +x closing. Errors: "
+        "`{\"error\": \"...\", \"field\": \"...\"}` with 400 (bad input), 401 (token), 408 (body too "
+        "slow), 413 (too large), 422 (no grasp / bad form field), 503 + Retry-After (queue full), "
+        f"504 (planning past its time). Limits: body <= {limits.max_request_bytes} bytes, each file "
+        f"<= {limits.max_file_bytes} bytes, images <= {limits.max_pixels} pixels, planning <= "
+        f"{limits.plan_timeout_s:g} s.")
+
+
+def _error(status: int, message: str, field: "str | None" = None, headers: "dict | None" = None):
+    """The JSON error response ``{"error": message[, "field": field]}``."""
+    from fastapi.responses import JSONResponse
+
+    return JSONResponse(status_code=status, headers=headers,
+                        content={"error": message, **({"field": field} if field else {})})
+
+
+def _add_error_handlers(app) -> None:
+    """Give bad form fields (422) and HTTP errors the same ``{"error": ...}`` shape as every other
+    bad input."""
+    from fastapi.exceptions import RequestValidationError
+    from starlette.exceptions import HTTPException as StarletteHTTPException
+
+    @app.exception_handler(RequestValidationError)
+    def _bad_form(request, exc: RequestValidationError):
+        # a missing or mistyped form field: the same {"error": ...} shape as every other bad input
+        errs = exc.errors()
+        first = errs[0] if errs else {}
+        where = ".".join(str(x) for x in first.get("loc", ()) if x != "body") or "request"
+        return _error(422, f"{where}: {first.get('msg', 'invalid')}", where if where != "request" else None)
+
+    @app.exception_handler(StarletteHTTPException)
+    def _http_error(request, exc: StarletteHTTPException):
+        return _error(exc.status_code, str(exc.detail), headers=getattr(exc, "headers", None))
+
+
+class _Service:
+    """The front end's state: the limits, the number of planner workers, the job they run, the
+    pipeline configuration class (imported when the app is made), and ``rt``: the pool, the
+    requests admitted (past the queue check and not yet finished in their worker: a request that
+    timed out still holds its place until its worker is done with it) and the running estimate of
+    a plan's duration."""
+
+    def __init__(self, workers: int, limits: ServiceLimits, plan_job: Callable[..., dict], pipeline_config):
+        self.workers, self.limits, self.plan_job, self.pipeline_config = workers, limits, plan_job, pipeline_config
+        self.rt: dict[str, Any] = {"pool": None, "admitted": 0, "plan_s": 1.0}
+
+    @contextlib.asynccontextmanager
+    async def lifespan(self, app):
+        """The planner pool, for as long as the app runs."""
+        self.rt["pool"] = cf.ProcessPoolExecutor(max_workers=self.workers,
+                                                 mp_context=multiprocessing.get_context("spawn"),
+                                                 initializer=_worker_init)
+        try:
+            yield
+        finally:
+            _stop_pool(self.rt["pool"])
+
+    def release(self) -> None:
+        """Free one admitted request's place."""
+        self.rt["admitted"] -= 1
+
+    def admit(self) -> None:
+        """Take a place in the bounded queue in front of the workers, or refuse with 503 and a
+        Retry-After estimate when it is full."""
+        rt, workers = self.rt, self.workers
+        if rt["admitted"] >= workers + self.limits.max_queue:
+            wait_s = max(1, math.ceil(rt["plan_s"] * (rt["admitted"] + 1) / workers))
+            raise _Reject(503, f"the planner is busy ({rt['admitted']} requests admitted, {workers} "
+                               f"worker(s)); retry in {wait_s} s", headers={"Retry-After": str(wait_s)})
+        rt["admitted"] += 1
+
+
+@dataclasses.dataclass
+class _PlanForm:
+    """The form fields of one ``/v1/plan`` request (uploads as FastAPI UploadFile, or None)."""
+
+    rgb: Any
+    depth: Any
+    camera: Any
+    instruction: str
+    objects: "str | None"
+    depth_scale: float
+    mask: Any
+    object_mask: Any
+    part_mask: Any
+    method: str
+    reasoner: str
+    grounder: "str | None"
+    grasp: str
+    selector: "str | None"
+
+
+def _check_text_fields(form: _PlanForm, limits: ServiceLimits) -> "list[str] | None":
+    """The cheap checks (400 naming the field): a non-empty instruction within its length limit,
+    and at most ``max_objects`` candidate labels. Returns the labels (None when none given)."""
+    instruction, objects = form.instruction, form.objects
+    if not instruction.strip():
+        raise _Reject(400, "the instruction is empty", "instruction")
+    if len(instruction) > limits.max_instruction_chars:
+        raise _Reject(400, f"the instruction is {len(instruction)} characters long, over the limit of "
+                           f"{limits.max_instruction_chars}", "instruction")
+    cands = [s.strip() for s in objects.split(",") if s.strip()] if objects else None
+    if cands is not None and len(cands) > limits.max_objects:
+        raise _Reject(400, f"{len(cands)} objects given, over the limit of {limits.max_objects}", "objects")
+    return cands
+
+
+async def _read_uploads(form: _PlanForm, limits: ServiceLimits) -> "dict[str, bytes]":
+    """The bytes of each uploaded file; 413 for a file over ``max_file_bytes``, 400 for an empty one
+    (naming the field)."""
+    files = {"rgb": form.rgb, "depth": form.depth, "camera": form.camera, "mask": form.mask,
+             "object_mask": form.object_mask, "part_mask": form.part_mask}
+    uploads: dict[str, bytes] = {}
+    for name, up in files.items():
+        if up is None:
+            continue
+        size = getattr(up, "size", None)
+        if size is not None and size > limits.max_file_bytes:
+            raise _Reject(413, f"{name} is {size} bytes, over the limit of {limits.max_file_bytes}", name)
+        data = await up.read(limits.max_file_bytes + 1)
+        if len(data) > limits.max_file_bytes:
+            raise _Reject(413, f"{name} is over the limit of {limits.max_file_bytes} bytes", name)
+        if not data:
+            raise _Reject(400, f"{name} is an empty file", name)
+        uploads[name] = data
+    return uploads
+
+
+def _choose_grounder(svc: _Service, form: _PlanForm, uploads: "dict[str, bytes]") -> "tuple[str, list[str]]":
+    """The grounder (``mask`` when a mask was uploaded, else ``transformers``, unless the form names
+    one) and the mask fields it uses; 400 naming the field for the oracle grounder, a mask grounder
+    without a mask, or a configuration the pipeline refuses."""
+    mask_fields = [f for f in ("mask", "object_mask", "part_mask") if f in uploads]
+    if "mask" in uploads:
+        mask_fields = ["mask"]
+    g = form.grounder or ("mask" if mask_fields else "transformers")
+    if g == "oracle":
+        raise _Reject(400, "the oracle grounder works only inside the simulator", "grounder")
+    if g == "mask" and not mask_fields:
+        raise _Reject(400, "the mask grounder needs a mask, or object_mask / part_mask", "mask")
+    try:
+        svc.pipeline_config.for_method(form.method, reasoner=form.reasoner, grounder=g, grasp=form.grasp,
+                                       selector=form.selector)
+    except ConfigError as e:
+        field = next((f for f in ("method", "reasoner", "grounder", "grasp", "selector")
+                      if str(e).startswith(f"{f}:") or f"unknown {f}" in str(e)), None)
+        raise _Reject(400, _one_line(e), field) from None
+    return g, mask_fields
+
+
+def _record_worker_stages(svc: _Service, log: dict, out: dict, worker_ms: float) -> None:
+    """Log the worker's stage timings (and its queue wait), the worker's pid, and update the running
+    estimate of a plan's duration."""
+    stages = log["stages_ms"]
+    busy_ms = sum((out.get("stages_ms") or {}).values())
+    stages["queue"] = max(0.0, worker_ms - busy_ms)  # waiting for a worker, and the transfer
+    stages.update(out.get("stages_ms") or {})
+    svc.rt["plan_s"] = 0.8 * svc.rt["plan_s"] + 0.2 * busy_ms / 1e3
+    for k, v in ((out.get("doc") or {}).get("timings_ms") or {}).items():
+        stages[f"plan.{k}"] = v
+    log["worker_pid"] = out.get("pid")
+
+
+async def _handle_plan(svc: _Service, request, form: _PlanForm):
+    """``POST /v1/plan``: check the fields, take a place in the queue, read the uploads, choose the
+    grounder, then plan in a worker within ``plan_timeout_s``. Returns the grasp.json document or
+    the JSON error response."""
+    limits, rt = svc.limits, svc.rt
+    log = request.scope.get("affordgrasp_log") or {"stages_ms": {}}
+    stages = log["stages_ms"]
+    t_start = time.perf_counter()
+    admitted = False
+    try:
+        # -- cheap checks first: fields, sizes, configuration
+        cands = _check_text_fields(form, limits)
+        # -- admission: a bounded queue in front of the workers (before any decoding work)
+        svc.admit()
+        admitted = True
+        uploads = await _read_uploads(form, limits)
+        g, mask_fields = _choose_grounder(svc, form, uploads)
+        stages["receive"] = (time.perf_counter() - t_start) * 1e3
+
+        t = time.perf_counter()
+        key = (form.method, form.reasoner, g, form.grasp, form.selector)
+        pool = rt["pool"]
+        loop = asyncio.get_running_loop()
+
+        def finished(f: cf.Future) -> None:  # in the pool's thread: release the place in the loop
+            with contextlib.suppress(BaseException):
+                f.exception()  # retrieved, so an abandoned failure is not reported as unhandled
+            loop.call_soon_threadsafe(svc.release)
+
+        try:
+            req = {"uploads": uploads, "depth_scale": form.depth_scale, "mask_fields": mask_fields,
+                   "max_pixels": limits.max_pixels, "instruction": form.instruction.strip(), "candidates": cands}
+            fut = pool.submit(svc.plan_job, key, req)
+            del req, uploads
+            fut.add_done_callback(finished)
+            admitted = False  # released by `finished`, when the worker is done with it
+            out = await asyncio.wait_for(asyncio.wrap_future(fut), limits.plan_timeout_s)
+        except asyncio.TimeoutError:
+            raise _Reject(504, f"planning did not finish within {limits.plan_timeout_s:g} s") from None
+        except cf.process.BrokenProcessPool:
+            if rt["pool"] is pool:
+                _restart_pool(rt, svc.workers)
+            raise _Reject(503, "a planner worker died; it has been replaced, retry",
+                          headers={"Retry-After": "1"}) from None
+        _record_worker_stages(svc, log, out, (time.perf_counter() - t) * 1e3)
+        if out["status"] != 200:
+            raise _Reject(out["status"], out.get("error") or "bad input", out.get("field"),
+                          doc=out.get("doc"))
+        return out["doc"]
+    except _Reject as r:
+        log["error"], log["field"] = r.message, r.field
+        if r.doc:  # no grasp: the error and the document of what was found
+            from fastapi.responses import JSONResponse
+
+            return JSONResponse(status_code=r.status, content={"error": r.message, **r.doc})
+        return _error(r.status, r.message, r.field, r.headers or None)
+    finally:
+        if admitted:
+            svc.release()
+
+
 def create_app(default_reasoner: str = "knowledge", workers: int | None = None,
                limits: ServiceLimits | None = None, token: str | None = None,
                plan_job: Callable[..., dict] = plan_in_worker):
@@ -344,9 +587,6 @@ def create_app(default_reasoner: str = "knowledge", workers: int | None = None,
     require("fastapi", "serve")
     require("multipart", "serve", "python-multipart")
     from fastapi import FastAPI, File, Form, Request, UploadFile
-    from fastapi.exceptions import RequestValidationError
-    from fastapi.responses import JSONResponse
-    from starlette.exceptions import HTTPException as StarletteHTTPException
 
     from . import __version__
     from .pipeline import PipelineConfig
@@ -357,65 +597,17 @@ def create_app(default_reasoner: str = "knowledge", workers: int | None = None,
     if isinstance(workers, bool) or not isinstance(workers, int) or workers < 1:
         raise ConfigError(f"workers must be an integer >= 1, got {workers!r}")
     token = token if token is not None else (os.environ.get("AFFORDGRASP_TOKEN") or None)
-    # admitted: requests past the queue check and not yet finished in their worker (a request that
-    # timed out still holds its place until its worker is done with it)
-    rt: dict[str, Any] = {"pool": None, "admitted": 0, "plan_s": 1.0}
-
-    @contextlib.asynccontextmanager
-    async def lifespan(app):
-        rt["pool"] = cf.ProcessPoolExecutor(max_workers=workers, mp_context=multiprocessing.get_context("spawn"),
-                                            initializer=_worker_init)
-        try:
-            yield
-        finally:
-            _stop_pool(rt["pool"])
-
-    app = FastAPI(
-        title="affordgrasp", version=__version__, lifespan=lifespan,
-        description=(
-            "Task-oriented grasp planning: an instruction and one RGB-D frame in, one 6-DoF grasp on the "
-            "right part of the right object out. Frames: camera = OpenCV optical frame (x right, y down, "
-            "z forward), metres; gripper = origin at the hand base, +z approach, +x closing. Errors: "
-            "`{\"error\": \"...\", \"field\": \"...\"}` with 400 (bad input), 401 (token), 408 (body too "
-            "slow), 413 (too large), 422 (no grasp / bad form field), 503 + Retry-After (queue full), "
-            f"504 (planning past its time). Limits: body <= {limits.max_request_bytes} bytes, each file "
-            f"<= {limits.max_file_bytes} bytes, images <= {limits.max_pixels} pixels, planning <= "
-            f"{limits.plan_timeout_s:g} s."))
-
-    def _error(status: int, message: str, field: str | None = None, headers: dict | None = None):
-        return JSONResponse(status_code=status, headers=headers,
-                            content={"error": message, **({"field": field} if field else {})})
-
-    @app.exception_handler(RequestValidationError)
-    def _bad_form(request, exc: RequestValidationError):
-        # a missing or mistyped form field: the same {"error": ...} shape as every other bad input
-        errs = exc.errors()
-        first = errs[0] if errs else {}
-        where = ".".join(str(x) for x in first.get("loc", ()) if x != "body") or "request"
-        return _error(422, f"{where}: {first.get('msg', 'invalid')}", where if where != "request" else None)
-
-    @app.exception_handler(StarletteHTTPException)
-    def _http_error(request, exc: StarletteHTTPException):
-        return _error(exc.status_code, str(exc.detail), headers=getattr(exc, "headers", None))
+    svc = _Service(workers, limits, plan_job, PipelineConfig)
+    app = FastAPI(title="affordgrasp", version=__version__, lifespan=svc.lifespan,
+                  description=_api_description(limits))
+    _add_error_handlers(app)
 
     @app.get("/healthz", summary="liveness and load")
     def healthz():
-        return {"status": "ok", "version": __version__, "workers": workers, "admitted": rt["admitted"],
+        return {"status": "ok", "version": __version__, "workers": workers, "admitted": svc.rt["admitted"],
                 "capacity": workers + limits.max_queue}
 
-    @app.post(
-        "/v1/plan", summary="plan a grasp for an instruction on one RGB-D frame",
-        responses={200: {"description": "the grasp.json document: affordance, grasp (T_camera_grasp 4x4, "
-                                        "center_camera in metres, width_m in metres, score in [0, 1], "
-                                        "T_world_grasp when the camera pose is known), timings_ms per stage "
-                                        "(milliseconds)"},
-                   400: {"description": "bad input (`error` says what, `field` which form field)"},
-                   401: {"description": "a bearer token is required"},
-                   408: {"description": "the request body arrived too slowly"},
-                   413: {"description": "the request or one file is too large"},
-                   422: {"description": "no grasp found (the document is included), or a bad form field"},
-                   503: {"description": "the queue is full; retry after `Retry-After` seconds"},
-                   504: {"description": "planning ran past the time limit"}})
+    @app.post("/v1/plan", summary="plan a grasp for an instruction on one RGB-D frame", responses=_PLAN_RESPONSES)
     async def plan(request: Request,
                    rgb: UploadFile = File(..., description=_UNITS["rgb"]),
                    depth: UploadFile = File(..., description=_UNITS["depth"]),
@@ -431,106 +623,9 @@ def create_app(default_reasoner: str = "knowledge", workers: int | None = None,
                    grounder: str | None = Form(None, description=_UNITS["grounder"]),
                    grasp: str = Form("antipodal", description=_UNITS["grasp"]),
                    selector: str | None = Form(None, description=_UNITS["selector"])):
-        log = request.scope.get("affordgrasp_log") or {"stages_ms": {}}
-        stages = log["stages_ms"]
-        t_start = time.perf_counter()
-        admitted = False
-        try:
-            # -- cheap checks first: fields, sizes, configuration
-            if not instruction.strip():
-                raise _Reject(400, "the instruction is empty", "instruction")
-            if len(instruction) > limits.max_instruction_chars:
-                raise _Reject(400, f"the instruction is {len(instruction)} characters long, over the limit of "
-                                   f"{limits.max_instruction_chars}", "instruction")
-            cands = [s.strip() for s in objects.split(",") if s.strip()] if objects else None
-            if cands is not None and len(cands) > limits.max_objects:
-                raise _Reject(400, f"{len(cands)} objects given, over the limit of {limits.max_objects}", "objects")
-            # -- admission: a bounded queue in front of the workers (before any decoding work)
-            if rt["admitted"] >= workers + limits.max_queue:
-                wait_s = max(1, math.ceil(rt["plan_s"] * (rt["admitted"] + 1) / workers))
-                raise _Reject(503, f"the planner is busy ({rt['admitted']} requests admitted, {workers} "
-                                   f"worker(s)); retry in {wait_s} s", headers={"Retry-After": str(wait_s)})
-            rt["admitted"] += 1
-            admitted = True
-            files = {"rgb": rgb, "depth": depth, "camera": camera, "mask": mask, "object_mask": object_mask,
-                     "part_mask": part_mask}
-            uploads: dict[str, bytes] = {}
-            for name, up in files.items():
-                if up is None:
-                    continue
-                size = getattr(up, "size", None)
-                if size is not None and size > limits.max_file_bytes:
-                    raise _Reject(413, f"{name} is {size} bytes, over the limit of {limits.max_file_bytes}", name)
-                data = await up.read(limits.max_file_bytes + 1)
-                if len(data) > limits.max_file_bytes:
-                    raise _Reject(413, f"{name} is over the limit of {limits.max_file_bytes} bytes", name)
-                if not data:
-                    raise _Reject(400, f"{name} is an empty file", name)
-                uploads[name] = data
-            mask_fields = [f for f in ("mask", "object_mask", "part_mask") if f in uploads]
-            if "mask" in uploads:
-                mask_fields = ["mask"]
-            g = grounder or ("mask" if mask_fields else "transformers")
-            if g == "oracle":
-                raise _Reject(400, "the oracle grounder works only inside the simulator", "grounder")
-            if g == "mask" and not mask_fields:
-                raise _Reject(400, "the mask grounder needs a mask, or object_mask / part_mask", "mask")
-            try:
-                PipelineConfig.for_method(method, reasoner=reasoner, grounder=g, grasp=grasp, selector=selector)
-            except ConfigError as e:
-                field = next((f for f in ("method", "reasoner", "grounder", "grasp", "selector")
-                              if str(e).startswith(f"{f}:") or f"unknown {f}" in str(e)), None)
-                raise _Reject(400, _one_line(e), field) from None
-            stages["receive"] = (time.perf_counter() - t_start) * 1e3
-
-            t = time.perf_counter()
-            key = (method, reasoner, g, grasp, selector)
-            pool = rt["pool"]
-            loop = asyncio.get_running_loop()
-
-            def finished(f: cf.Future) -> None:  # in the pool's thread: release the place in the loop
-                with contextlib.suppress(BaseException):
-                    f.exception()  # retrieved, so an abandoned failure is not reported as unhandled
-                loop.call_soon_threadsafe(release)
-
-            try:
-                req = {"uploads": uploads, "depth_scale": depth_scale, "mask_fields": mask_fields,
-                       "max_pixels": limits.max_pixels, "instruction": instruction.strip(), "candidates": cands}
-                fut = pool.submit(plan_job, key, req)
-                del req, uploads
-                fut.add_done_callback(finished)
-                admitted = False  # released by `finished`, when the worker is done with it
-                out = await asyncio.wait_for(asyncio.wrap_future(fut), limits.plan_timeout_s)
-            except asyncio.TimeoutError:
-                raise _Reject(504, f"planning did not finish within {limits.plan_timeout_s:g} s") from None
-            except cf.process.BrokenProcessPool:
-                if rt["pool"] is pool:
-                    _restart_pool(rt, workers)
-                raise _Reject(503, "a planner worker died; it has been replaced, retry",
-                              headers={"Retry-After": "1"}) from None
-            worker_ms = (time.perf_counter() - t) * 1e3
-            busy_ms = sum((out.get("stages_ms") or {}).values())
-            stages["queue"] = max(0.0, worker_ms - busy_ms)  # waiting for a worker, and the transfer
-            stages.update(out.get("stages_ms") or {})
-            rt["plan_s"] = 0.8 * rt["plan_s"] + 0.2 * busy_ms / 1e3
-            for k, v in ((out.get("doc") or {}).get("timings_ms") or {}).items():
-                stages[f"plan.{k}"] = v
-            log["worker_pid"] = out.get("pid")
-            if out["status"] != 200:
-                raise _Reject(out["status"], out.get("error") or "bad input", out.get("field"),
-                              doc=out.get("doc"))
-            return out["doc"]
-        except _Reject as r:
-            log["error"], log["field"] = r.message, r.field
-            if r.doc:  # no grasp: the error and the document of what was found
-                return JSONResponse(status_code=r.status, content={"error": r.message, **r.doc})
-            return _error(r.status, r.message, r.field, r.headers or None)
-        finally:
-            if admitted:
-                release()
-
-    def release() -> None:
-        rt["admitted"] -= 1
+        form = _PlanForm(rgb, depth, camera, instruction, objects, depth_scale, mask, object_mask, part_mask,
+                         method, reasoner, grounder, grasp, selector)
+        return await _handle_plan(svc, request, form)
 
     app.add_middleware(_Guard, limits=limits, token=token)
     return app
