@@ -106,12 +106,8 @@ def load_state_dict(path: str | Path | None = None) -> dict:
 # the network
 # --------------------------------------------------------------------------
 
-def _build_modules():
-    """Define the torch modules lazily (torch is imported only when the backend is used)."""
-    import torch
-    from torch import nn
-
-    from . import pointnet2_ops as ops
+def _mlp_builders(torch, nn):
+    """(mlp, fuse_mlp): the per-point MLP constructor and the BatchNorm folding of one."""
 
     def mlp(channels: list[int]) -> nn.Sequential:
         """Per-point MLP: blocks of Linear -> ReLU -> BatchNorm (BatchNorm after the activation)."""
@@ -134,6 +130,12 @@ def _build_modules():
             prev = (a, (bn.bias - bn.running_mean * a).detach())
             layers.append((W, b))
         return layers, prev
+
+    return mlp, fuse_mlp
+
+
+def _point_conv_class(torch, nn, mlp):
+    """The PointConv module class (the grouped PointNet message of one set-abstraction scale)."""
 
     class PointConv(nn.Module):
         """PointNet message ``local_nn([x_j, p_j - p_i])`` max-pooled over a neighbour table."""
@@ -173,26 +175,11 @@ def _build_modules():
                 return hmax * a + c
             return torch.where(a > 0, hmax * a, h.amin(dim=1) * a) + c
 
-    class SAScale(nn.Module):
-        def __init__(self, channels: list[int]):
-            super().__init__()
-            self.conv = PointConv(channels)
+    return PointConv
 
-    class FPModule(nn.Module):
-        def __init__(self, channels: list[int]):
-            super().__init__()
-            self.nn = mlp(channels)
 
-        def forward(self, feats, pos, skip_feats, skip_pos):
-            up = ops.knn_interpolate(feats, pos, skip_pos, FP_K)
-            return self.nn(torch.cat([up, skip_feats], dim=1))
-
-    def fuse_model(model: nn.Module) -> nn.Module:
-        """Precompute BatchNorm-folded weights of the grouped MLPs (for eval; no effect in training)."""
-        for level in model.set_abstract_msg:
-            for scale in level:
-                scale.conv.fused = fuse_mlp(scale.conv.local_nn)
-        return model
+def _model_class(torch, nn, ops, mlp, SAScale, FPModule):
+    """The ContactGraspNetModel module class, built on the scale and feature-propagation modules."""
 
     class ContactGraspNetModel(nn.Module):
         """Contact-GraspNet (PointNet++ MSG backbone + 4 heads), parameter names as in the checkpoint."""
@@ -217,15 +204,10 @@ def _build_modules():
                               nn.Conv1d(HEAD_HIDDEN, out, 1))
                 for out in HEAD_OUT_DIMS])
 
-        def forward(self, points, contact_idx, self_loops: bool = True, compute_global: bool = False):
-            """points: (N, 3) float32, centred, z up, shuffled; contact_idx: (M,) int64 (FPS of points).
-
-            Returns a dict: ``contacts`` (M, 3), ``logit`` (M,), ``z1`` (M, 3),
-            ``z2`` (M, 3), ``width`` (M,) raw head outputs, plus ``timings_ms``
-            and (with ``compute_global``) ``global_features`` (128, 1024).
-            """
-            t0 = time.perf_counter()
-            timings: dict[str, float] = {}
+        def set_abstraction(self, points, contact_idx, self_loops: bool):
+            """The three multi-scale set-abstraction levels (the first centred on ``contact_idx``, the
+            others on farthest points). Returns ([(features, positions)] per level, seconds spent on
+            the neighbour tables)."""
             pos_src, feats_src = points, None
             ctr_idx = contact_idx
             skips = []
@@ -241,10 +223,22 @@ def _build_modules():
                 out = [scale.conv(feats_src, pos_src, pos_ctr, tab) for scale, tab in zip(scales, tables)]
                 feats_src, pos_src = torch.cat(out, dim=1), pos_ctr
                 skips.append((feats_src, pos_src))
+            return skips, t_nb
+
+        def forward(self, points, contact_idx, self_loops: bool = True, compute_global: bool = False):
+            """points: (N, 3) float32, centred, z up, shuffled; contact_idx: (M,) int64 (FPS of points).
+
+            Returns a dict: ``contacts`` (M, 3), ``logit`` (M,), ``z1`` (M, 3),
+            ``z2`` (M, 3), ``width`` (M,) raw head outputs, plus ``timings_ms``
+            and (with ``compute_global``) ``global_features`` (128, 1024).
+            """
+            t0 = time.perf_counter()
+            timings: dict[str, float] = {}
+            skips, t_nb = self.set_abstraction(points, contact_idx, self_loops)
             timings["neighbours"] = 1000 * t_nb
             result: dict[str, Any] = {}
             if compute_global:  # computed by the reference network but not used by its heads
-                result["global_features"] = self.set_abstract_final(feats_src)
+                result["global_features"] = self.set_abstract_final(skips[-1][0])
             feats, pos = skips[2]
             for fp, (skip_f, skip_p) in zip(self.feat_prop, [skips[2], skips[1], skips[0]]):
                 feats, pos = fp(feats, pos, skip_f, skip_p), skip_p
@@ -255,7 +249,42 @@ def _build_modules():
                           timings_ms=timings)
             return result
 
-    return ContactGraspNetModel, fuse_model
+    return ContactGraspNetModel
+
+
+def _build_modules():
+    """Define the torch modules lazily (torch is imported only when the backend is used).
+    Returns (ContactGraspNetModel class, fuse_model function)."""
+    import torch
+    from torch import nn
+
+    from . import pointnet2_ops as ops
+
+    mlp, fuse_mlp = _mlp_builders(torch, nn)
+    PointConv = _point_conv_class(torch, nn, mlp)
+
+    class SAScale(nn.Module):
+        def __init__(self, channels: list[int]):
+            super().__init__()
+            self.conv = PointConv(channels)
+
+    class FPModule(nn.Module):
+        def __init__(self, channels: list[int]):
+            super().__init__()
+            self.nn = mlp(channels)
+
+        def forward(self, feats, pos, skip_feats, skip_pos):
+            up = ops.knn_interpolate(feats, pos, skip_pos, FP_K)
+            return self.nn(torch.cat([up, skip_feats], dim=1))
+
+    def fuse_model(model: nn.Module) -> nn.Module:
+        """Precompute BatchNorm-folded weights of the grouped MLPs (for eval; no effect in training)."""
+        for level in model.set_abstract_msg:
+            for scale in level:
+                scale.conv.fused = fuse_mlp(scale.conv.local_nn)
+        return model
+
+    return _model_class(torch, nn, ops, mlp, SAScale, FPModule), fuse_model
 
 
 def _neighbour_tables(pos_src, pos_ctr, radii, max_neighbors: int, self_loops: bool):
@@ -388,6 +417,36 @@ def _as_points(points, what: str) -> np.ndarray:
     return arr
 
 
+def _grasps_from_heads(c: np.ndarray, z1: np.ndarray, z2: np.ndarray, w_raw: np.ndarray,
+                       R_net_cam: np.ndarray, mean_net: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Grasp poses from the network's heads, back in the camera frame: per contact c, x = z1 / |z1|
+    (closing axis), z = z2 orthogonalised to x (approach), y = z x x, translation
+    c - 0.1034 z + (w / 2) x with w the clamped width output. Returns (T_camera_grasp (M, 4, 4),
+    width (M,) = the distance between the contacts, contacts (M, 2, 3) = c and c + w x)."""
+    x = z1 / np.maximum(np.linalg.norm(z1, axis=1, keepdims=True), 1e-12)
+    z = z2 - (z2 * x).sum(axis=1, keepdims=True) * x
+    z /= np.maximum(np.linalg.norm(z, axis=1, keepdims=True), 1e-12)
+    y = np.cross(z, x)
+    w = np.clip(w_raw, *WIDTH_CLAMP_M)
+    poses_net = np.zeros((len(c), 4, 4))
+    poses_net[:, :3, 0], poses_net[:, :3, 1], poses_net[:, :3, 2] = x, y, z
+    poses_net[:, :3, 3] = c - GRIPPER_DEPTH_M * z + 0.5 * w[:, None] * x
+    poses_net[:, 3, 3] = 1.0
+    # The second contact is c + w x, so the fingertip centre is the midpoint of the
+    # two contacts; a negative w (it happens) puts it on the -x side of c.
+    width = np.clip(np.abs(w), 0.0, GRIPPER_MAX_WIDTH_M)
+    contacts_net = np.stack([c, c + w[:, None] * x], axis=1)
+
+    # back into the camera frame: p_cam = R^T (p_net + mean)
+    T_cam_net = np.eye(4)
+    T_cam_net[:3, :3] = R_net_cam.T
+    T_cam_net[:3, 3] = R_net_cam.T @ mean_net
+    poses = np.einsum("ij,njk->nik", T_cam_net, poses_net)
+    contacts = (contacts_net.reshape(-1, 3) + mean_net) @ R_net_cam
+    contacts = contacts.reshape(-1, 2, 3)
+    return poses, width, contacts
+
+
 @contextmanager
 def _torch_threads(n: int | None):
     import torch
@@ -505,6 +564,61 @@ class ContactGraspNetGenerator:
             scene = scene[near]
         return (scene, True) if len(scene) >= len(target) else (target, False)
 
+    def _net_points(self, net_in: np.ndarray, R_net_cam: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """The network's input: the points rotated into gravity alignment, mean removed, after a
+        seeded shuffle to ``num_points`` (sub- or up-sampled). Returns (points (num_points, 3), mean)."""
+        rng = np.random.default_rng(self.seed)
+        n = len(net_in)
+        if n >= self.num_points:
+            idx = rng.choice(n, self.num_points, replace=False)
+        else:
+            idx = np.concatenate([np.arange(n), rng.choice(n, self.num_points - n, replace=True)])
+            rng.shuffle(idx)
+        p_net = net_in[idx] @ R_net_cam.T
+        mean_net = p_net.mean(axis=0)
+        p_net = p_net - mean_net
+        return p_net, mean_net
+
+    def _infer(self, torch, p_net: np.ndarray) -> tuple[dict[str, Any], float, float]:
+        """Run the network on ``p_net`` (farthest-point contacts, then the forward pass) with this
+        generator's threads and device. Returns (contacts, score = sigmoid(logit), z1, z2 and the
+        raw width as float64 arrays plus the network's timings_ms; the time the contacts were
+        sampled; the time the network finished)."""
+        model = self.model
+        with _torch_threads(self.torch_threads), torch.no_grad():
+            pts = torch.from_numpy(p_net.astype(np.float32)).to(self.device)
+            from . import pointnet2_ops as ops
+
+            contact_idx = torch.from_numpy(ops.farthest_point_sample(p_net, self.num_contacts)).to(self.device)
+            t_fps = time.perf_counter()
+            out = model(pts, contact_idx)
+            t_net = time.perf_counter()
+            heads = {"contacts": out["contacts"].double().cpu().numpy(),
+                     "score": torch.sigmoid(out["logit"]).double().cpu().numpy(),
+                     "z1": out["z1"].double().cpu().numpy(),
+                     "z2": out["z2"].double().cpu().numpy(),
+                     "width": out["width"].double().cpu().numpy(),
+                     "timings_ms": out["timings_ms"]}
+        return heads, t_fps, t_net
+
+    def _keep(self, score: np.ndarray, contacts: np.ndarray, target: np.ndarray,
+              full_scene: bool) -> tuple[np.ndarray, int]:
+        """Indices of the grasps kept, best first: score above the threshold, contact on the target
+        (when the net saw the scene), at most ``max_grasps``. Returns (indices, how many scored
+        above the threshold)."""
+        keep = score > self.score_threshold
+        n_above = int(keep.sum())
+        if full_scene:
+            from scipy.spatial import cKDTree
+
+            d, _ = cKDTree(target).query(contacts[:, 0], k=1)
+            keep &= d <= self.target_radius_m
+        order = np.flatnonzero(keep)
+        order = order[np.argsort(-score[order], kind="stable")]
+        if self.max_grasps:
+            order = order[: self.max_grasps]
+        return order, n_above
+
     # -- main entry -----------------------------------------------------------
     def propose(self, context: GraspContext) -> Grasps:
         """Grasps on ``context.points_cam`` (camera frame), best first.
@@ -527,80 +641,25 @@ class ContactGraspNetGenerator:
         if len(net_in) < self.min_points or len(target) == 0:
             return Grasps.empty(reason=f"too few points for contact_graspnet ({len(net_in)} < {self.min_points})")
         R_net_cam, frame_how = self._net_rotation(context, target)
-
-        # network frame: rotated into gravity alignment, mean removed, seeded shuffle to num_points
-        rng = np.random.default_rng(self.seed)
-        n = len(net_in)
-        if n >= self.num_points:
-            idx = rng.choice(n, self.num_points, replace=False)
-        else:
-            idx = np.concatenate([np.arange(n), rng.choice(n, self.num_points - n, replace=True)])
-            rng.shuffle(idx)
-        p_net = net_in[idx] @ R_net_cam.T
-        mean_net = p_net.mean(axis=0)
-        p_net = p_net - mean_net
+        p_net, mean_net = self._net_points(net_in, R_net_cam)
         t_prep = time.perf_counter()
-
-        model = self.model
-        with _torch_threads(self.torch_threads), torch.no_grad():
-            pts = torch.from_numpy(p_net.astype(np.float32)).to(self.device)
-            from . import pointnet2_ops as ops
-
-            contact_idx = torch.from_numpy(ops.farthest_point_sample(p_net, self.num_contacts)).to(self.device)
-            t_fps = time.perf_counter()
-            out = model(pts, contact_idx)
-            t_net = time.perf_counter()
-            c = out["contacts"].double().cpu().numpy()
-            score = torch.sigmoid(out["logit"]).double().cpu().numpy()
-            z1 = out["z1"].double().cpu().numpy()
-            z2 = out["z2"].double().cpu().numpy()
-            w_raw = out["width"].double().cpu().numpy()
-
-        x = z1 / np.maximum(np.linalg.norm(z1, axis=1, keepdims=True), 1e-12)
-        z = z2 - (z2 * x).sum(axis=1, keepdims=True) * x
-        z /= np.maximum(np.linalg.norm(z, axis=1, keepdims=True), 1e-12)
-        y = np.cross(z, x)
-        w = np.clip(w_raw, *WIDTH_CLAMP_M)
-        poses_net = np.zeros((len(c), 4, 4))
-        poses_net[:, :3, 0], poses_net[:, :3, 1], poses_net[:, :3, 2] = x, y, z
-        poses_net[:, :3, 3] = c - GRIPPER_DEPTH_M * z + 0.5 * w[:, None] * x
-        poses_net[:, 3, 3] = 1.0
-        # The second contact is c + w x, so the fingertip centre is the midpoint of the
-        # two contacts; a negative w (it happens) puts it on the -x side of c.
-        width = np.clip(np.abs(w), 0.0, GRIPPER_MAX_WIDTH_M)
-        contacts_net = np.stack([c, c + w[:, None] * x], axis=1)
-
-        # back into the camera frame: p_cam = R^T (p_net + mean)
-        T_cam_net = np.eye(4)
-        T_cam_net[:3, :3] = R_net_cam.T
-        T_cam_net[:3, 3] = R_net_cam.T @ mean_net
-        poses = np.einsum("ij,njk->nik", T_cam_net, poses_net)
-        contacts = (contacts_net.reshape(-1, 3) + mean_net) @ R_net_cam
-        contacts = contacts.reshape(-1, 2, 3)
-
-        keep = score > self.score_threshold
-        n_above = int(keep.sum())
-        if full_scene:
-            from scipy.spatial import cKDTree
-
-            d, _ = cKDTree(target).query(contacts[:, 0], k=1)
-            keep &= d <= self.target_radius_m
-        order = np.flatnonzero(keep)
-        order = order[np.argsort(-score[order], kind="stable")]
-        if self.max_grasps:
-            order = order[: self.max_grasps]
+        heads, t_fps, t_net = self._infer(torch, p_net)
+        c, score = heads["contacts"], heads["score"]
+        poses, width, contacts = _grasps_from_heads(c, heads["z1"], heads["z2"], heads["width"],
+                                                    R_net_cam, mean_net)
+        order, n_above = self._keep(score, contacts, target, full_scene)
         t_end = time.perf_counter()
         info = {
             "backend": self.name,
             "frame": frame_how,
             "input": "scene around the target" if full_scene else "target",
-            "num_input_points": int(n),
+            "num_input_points": int(len(net_in)),
             "num_candidates": len(c),
             "num_above_threshold": n_above,
             "timings_ms": {"prepare": 1000 * (t_prep - t_start), "fps": 1000 * (t_fps - t_prep),
                            "network": 1000 * (t_net - t_fps), "postprocess": 1000 * (t_end - t_net),
                            "total": 1000 * (t_end - t_start), **{f"network_{k}": v for k, v in
-                                                                  out["timings_ms"].items()}},
+                                                                  heads["timings_ms"].items()}},
         }
         if len(order) == 0:
             g = Grasps.empty(reason=f"no contact_graspnet grasp scored above {self.score_threshold:g}"
