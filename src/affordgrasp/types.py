@@ -35,6 +35,11 @@ from .errors import InputError
 GRIPPER_DEPTH_M = 0.1034
 #: Largest opening of the Panda hand (metres).
 GRIPPER_MAX_WIDTH_M = 0.08
+#: Distance (metres) from the Panda URDF's ``panda_hand`` frame to its grasp target
+#: (``panda_grasptarget``, the fingertip centre), along the hand's z. The hand's boxes
+#: (:data:`affordgrasp.grasping.collision.PANDA_HAND`) are measured from the URDF's hand frame with it,
+#: and the simulated robot converts our gripper frame to the URDF's with it.
+PANDA_HAND_TO_TIP_M = 0.105
 
 
 # --------------------------------------------------------------------------

@@ -11,10 +11,14 @@ from pathlib import Path
 import numpy as np
 from PIL import Image, ImageDraw
 
+from .grasping.collision import PANDA_HAND
 from .types import GRIPPER_DEPTH_M, CameraIntrinsics, Grasps, Grounding, transform_points
 
-_PALM_Z = 0.066  # where the fingers start along +z (m)
-_TIP_Z = GRIPPER_DEPTH_M + 0.01
+# The hand drawn is the collision model's (PANDA_HAND, fingertip frame), in the gripper frame
+# (origin at the hand base, the fingertip centre GRIPPER_DEPTH_M along +z): fingers, palm top.
+_PALM_Z = GRIPPER_DEPTH_M + PANDA_HAND.palm_z_m[1]  # the palm's face towards the fingertips (m)
+_FINGER_Z0 = GRIPPER_DEPTH_M + PANDA_HAND.finger_z_m[0]  # where the fingers start along +z (m)
+_TIP_Z = GRIPPER_DEPTH_M + PANDA_HAND.finger_z_m[1]
 
 
 def gripper_segments(T: np.ndarray, width_m: float = 0.08) -> np.ndarray:
@@ -29,9 +33,8 @@ def gripper_segments(T: np.ndarray, width_m: float = 0.08) -> np.ndarray:
     return transform_points(T, local.reshape(-1, 3)).reshape(-1, 2, 3)
 
 
-_FINGER_THICK_M = 0.008   # finger size along the closing axis x (m)
-_FINGER_WIDE_M = 0.02     # finger size along y (m)
-_FINGER_LEN_M = _TIP_Z - _PALM_Z
+_FINGER_THICK_M = PANDA_HAND.finger_thickness_m  # finger size along the closing axis x (m)
+_FINGER_WIDE_M = PANDA_HAND.finger_width_m  # finger size along y (m)
 
 
 def _grip_width(width_m: float) -> float:
@@ -47,7 +50,7 @@ def gripper_boxes(T: np.ndarray, width_m: float = 0.08) -> np.ndarray:
     def box(x0, x1, z0, z1):
         return [[x, yy, z] for x in (x0, x1) for yy in (-y, y) for z in (z0, z1)]
 
-    local = np.array([box(-h - t, -h, _PALM_Z, _TIP_Z), box(h, h + t, _PALM_Z, _TIP_Z),
+    local = np.array([box(-h - t, -h, _FINGER_Z0, _TIP_Z), box(h, h + t, _FINGER_Z0, _TIP_Z),
                       box(-h - t, h + t, _PALM_Z - 0.012, _PALM_Z)], dtype=float)
     return transform_points(T, local.reshape(-1, 3)).reshape(3, 8, 3)
 

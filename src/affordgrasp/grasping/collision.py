@@ -18,10 +18,10 @@ from dataclasses import dataclass
 import numpy as np
 from scipy.spatial import cKDTree
 
-from ..types import GRIPPER_MAX_WIDTH_M
+from ..types import GRIPPER_MAX_WIDTH_M, PANDA_HAND_TO_TIP_M
 
 #: Distance from the URDF ``panda_hand`` frame to the fingertip centre (its grasp target), metres.
-HAND_TO_CENTRE_M = 0.105
+HAND_TO_CENTRE_M = PANDA_HAND_TO_TIP_M
 
 
 @dataclass(frozen=True)

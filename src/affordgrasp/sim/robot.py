@@ -14,14 +14,21 @@ import numpy as np
 import pybullet as p
 import pybullet_data
 
-from ..types import GRIPPER_DEPTH_M, GRIPPER_MAX_WIDTH_M, invert_transform, pose_to_transform, transform_to_pose
+from ..types import (
+    GRIPPER_DEPTH_M,
+    GRIPPER_MAX_WIDTH_M,
+    PANDA_HAND_TO_TIP_M,
+    invert_transform,
+    pose_to_transform,
+    transform_to_pose,
+)
 
 ARM_JOINTS = (0, 1, 2, 3, 4, 5, 6)
 FINGER_JOINTS = (9, 10)
 HAND_LINK = 8
 GRASPTARGET_LINK = 11
 #: Distance from panda_hand's frame to its grasp target (URDF), metres.
-URDF_HAND_TO_TIP_M = 0.1034 + 0.0016
+URDF_HAND_TO_TIP_M = PANDA_HAND_TO_TIP_M
 
 #: Pose of the URDF ``panda_hand`` frame in our gripper frame: hand y = our x
 #: (closing), hand z = our z (approach), and the hand origin shifted so that
