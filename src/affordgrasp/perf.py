@@ -34,10 +34,11 @@ from typing import Any
 import numpy as np
 
 from .errors import InputError
+from .protocol import PAPER_CATEGORIES, SETTINGS
 
 #: The paper's 7 simulation categories, the perf scenes' targets.
-PERF_OBJECTS: tuple[str, ...] = ("cup", "spoon", "hammer", "bowl", "screwdriver", "scissors", "wine glass")
-PERF_SETTINGS: tuple[str, ...] = ("single", "clutter")
+PERF_OBJECTS: tuple[str, ...] = PAPER_CATEGORIES
+PERF_SETTINGS: tuple[str, ...] = SETTINGS
 #: Episodes of the paper's protocol (4 methods x 2 settings x 7 objects x 50 seeds) and its workers.
 PROTOCOL_EPISODES = 2800
 PROTOCOL_WORKERS = 2

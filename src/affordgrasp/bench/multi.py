@@ -145,7 +145,7 @@ def plan_whole_object(pipe, obs: Observation, instruction: str, visible, label: 
 
 # --------------------------------------------------------------------------- blocker choice
 def _world_points(obs: Observation, mask: np.ndarray, voxel_m: float = 0.01) -> np.ndarray:
-    from ..grasping.normals import voxel_downsample
+    from ..cloud import voxel_downsample
 
     m = np.asarray(mask, bool) & obs.valid_depth
     if not m.any() or obs.T_world_camera is None:

@@ -19,6 +19,7 @@ import numpy as np
 
 from ..errors import InputError
 from ..pipeline import METHODS, Pipeline, PipelineConfig
+from ..types import GRIPPER_DEPTH_M
 from ._common import add_sensor_argument, sensor_name
 
 HELP = "run the whole system once in simulation (offline, embedded defaults)"
@@ -146,7 +147,8 @@ def _execute(d: _Demo, result, paths: dict, timings: dict[str, float]) -> int:
     g = result.grasps
     Tw = result.T_world_grasp
     print(f"grasp ({cfg.grasp} + {cfg.selector}): centre (world) "
-          f"{np.round(Tw[:3, 3] + 0.1034 * Tw[:3, 2], 3).tolist()} m, approach {np.round(Tw[:3, 2], 2).tolist()}, "
+          f"{np.round(Tw[:3, 3] + GRIPPER_DEPTH_M * Tw[:3, 2], 3).tolist()} m, "
+          f"approach {np.round(Tw[:3, 2], 2).tolist()}, "
           f"width {g.width_m[0] * 100:.1f} cm, score {g.score[0]:.2f} ({result.n_proposed} proposed)")
     frames, on_frame = ([], None) if args.no_gif else _gif_recorder(d.scene, robot)
     t0 = time.perf_counter()

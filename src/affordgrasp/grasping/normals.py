@@ -10,6 +10,7 @@ from __future__ import annotations
 import numpy as np
 from scipy.spatial import cKDTree
 
+from ..cloud import voxel_downsample  # noqa: F401 - re-exported: the generators import it from here
 from ..errors import InputError
 
 
@@ -31,32 +32,6 @@ def as_cloud(points, name: str = "points", allow_empty: bool = True) -> np.ndarr
         bad = int((~np.isfinite(arr)).any(axis=1).sum())
         raise InputError(f"{name}: {bad} of {len(arr)} points are NaN or infinite; drop invalid depth first")
     return arr
-
-
-def voxel_downsample(points: np.ndarray, voxel_m: float, max_points: int | None = None,
-                     seed: int = 0) -> np.ndarray:
-    """One point per occupied voxel of edge ``voxel_m`` (metres): the mean of its points.
-
-    With ``max_points`` the result is further subsampled at random (seeded) to
-    at most that many points. Returns (M, 3).
-    """
-    pts = np.asarray(points, dtype=float)
-    if len(pts) == 0 or voxel_m <= 0:
-        out = pts
-    else:
-        keys = np.floor(pts / voxel_m).astype(np.int64)
-        keys -= keys.min(axis=0)
-        span = keys.max(axis=0) + 1
-        flat = (keys[:, 0] * span[1] + keys[:, 1]) * span[2] + keys[:, 2]
-        _, inv, counts = np.unique(flat, return_inverse=True, return_counts=True)
-        inv = inv.reshape(-1)
-        # per-voxel sums (bincount adds in point order, as np.add.at does: the same values)
-        sums = np.stack([np.bincount(inv, weights=pts[:, i], minlength=len(counts)) for i in range(3)], axis=1)
-        out = sums / counts[:, None]
-    if max_points is not None and len(out) > max_points:
-        rng = np.random.default_rng(seed)
-        out = out[rng.choice(len(out), max_points, replace=False)]
-    return out
 
 
 def estimate_normals(points: np.ndarray, k: int = 12, viewpoint: np.ndarray | None = None,

@@ -195,7 +195,7 @@ def _link_hull(client: int, body: int, link: int) -> np.ndarray | None:
 
 def observed_obstacles(observation, table_z: float, above_m: float = 0.015, voxel_m: float = 0.01) -> np.ndarray:
     """World points of ``observation`` higher than ``table_z + above_m``, one per ``voxel_m`` cell."""
-    from ..grasping.normals import voxel_downsample
+    from ..cloud import voxel_downsample
 
     T = getattr(observation, "T_world_camera", None)
     if T is None:
