@@ -87,6 +87,16 @@ def test_good_request_reaches_a_worker(client):
     assert doc["shape"] == [H, W] and doc["masks"] == ["object_mask", "part_mask"]
     assert doc["candidates"] == ["mug", "cup"] and doc["key"][2] == "mask"
     assert r.headers["x-request-id"]
+    assert doc["key"][5] == "{}"  # no backend options
+
+
+def test_backend_options_reach_the_worker_checked_and_typed(client):
+    opts = json.dumps({"grasp": {"friction_mu": 1, "approach_angles_deg": [0, 45]}, "pipeline": {"mask_snap_px": 2}})
+    r = client.post("/v1/plan", files=files(), data=form(options=opts))
+    assert r.status_code == 200, r.text
+    got = json.loads(r.json()["key"][5])
+    assert got == {"grasp": {"friction_mu": 1.0, "approach_angles_deg": [0, 45]}, "pipeline": {"mask_snap_px": 2}}
+    assert isinstance(got["grasp"]["friction_mu"], float)
 
 
 BAD = {
@@ -121,6 +131,11 @@ BAD = {
                         "depth_scale", "depth_scale"),
     "depth_scale_not_a_number": ({}, {"depth_scale": "abc"}, 422, "depth_scale", "depth_scale"),
     "missing_rgb": ({"rgb": None}, {}, 422, "rgb", "rgb"),
+    "options_not_json": ({}, {"options": "{grasp: 1"}, 400, "options", "JSON object"),
+    "options_not_by_stage": ({}, {"options": '{"grasp": 0.5}'}, 400, "options", "JSON object"),
+    "options_unknown_key": ({}, {"options": '{"grasp": {"frictoin_mu": 0.5}}'}, 400, "options", "friction_mu"),
+    "options_wrong_type": ({}, {"options": '{"grasp": {"num_seeds": "many"}}'}, 400, "options", "integer"),
+    "options_unknown_stage": ({}, {"options": '{"gripper": {"x": 1}}'}, 400, "options", "unknown stage"),
 }
 
 

@@ -217,6 +217,8 @@ def check_settings(settings: dict[str, dict[str, Any]], backends: dict[str, str 
     naming the choices otherwise) and every value converted to its default's type."""
     out: dict[str, dict[str, Any]] = {}
     for stage, opts in settings.items():
+        if stage not in STAGES:
+            raise InputError(f"--set {stage}.*: unknown stage {stage!r}; choose one of: {', '.join(STAGES)}")
         name = backends.get(stage) if stage != "pipeline" else "pipeline"
         if not name or name == "none":
             raise InputError(f"--set {stage}.*: this run uses no {stage} backend")

@@ -158,7 +158,7 @@ def decode_request(req: dict) -> tuple:
 
 def plan_in_worker(key: tuple, req: dict) -> dict:
     """Decode and plan one request in a worker process, with that process's pipeline for ``key``
-    (method, reasoner, grounder, grasp, selector). ``req``: see :func:`decode_request`, plus
+    (method, reasoner, grounder, grasp, selector, options as checked JSON). ``req``: see :func:`decode_request`, plus
     ``instruction`` and ``candidates``. Returns ``{"status", "doc" | "error", "field", "stages_ms", "pid"}``."""
     from .pipeline import Pipeline, PipelineConfig
 
@@ -169,9 +169,12 @@ def plan_in_worker(key: tuple, req: dict) -> dict:
         stages["decode"] = (time.perf_counter() - t0) * 1e3
         pipe = _PIPELINES.get(key)
         if pipe is None:
-            method, reasoner, grounder, grasp, selector = key
+            from .options import pipeline_overrides
+
+            method, reasoner, grounder, grasp, selector, options = key
             pipe = _PIPELINES[key] = Pipeline(PipelineConfig.for_method(
-                method, reasoner=reasoner, grounder=grounder, grasp=grasp, selector=selector))
+                method, reasoner=reasoner, grounder=grounder, grasp=grasp, selector=selector,
+                **pipeline_overrides(json.loads(options))))
         t1 = time.perf_counter()
         result = pipe.plan(obs, req["instruction"], req["candidates"], grounding_context=ctx)
         doc = result.to_json()
@@ -325,6 +328,9 @@ _UNITS = {
     "grounder": "grounder backend: mask (needs a mask) or transformers; default: mask when a mask is given",
     "grasp": "grasp generator backend: antipodal or contact_graspnet",
     "selector": "optional selector override: paper, top_score, grid or ours",
+    "options": "optional JSON object of backend options, {stage: {key: value}} with stage reasoner, grounder, "
+               "grasp, selector or pipeline, e.g. {\"grasp\": {\"friction_mu\": 0.5}} (`affordgrasp backends` "
+               "lists them); an unknown key or a wrong type is a 400",
 }
 
 
@@ -437,6 +443,30 @@ class _PlanForm:
     grounder: "str | None"
     grasp: str
     selector: "str | None"
+    options: "str | None" = None
+
+
+def _check_options(form: _PlanForm, grounder: str) -> str:
+    """The ``options`` field checked against the chosen backends (400 naming the field otherwise),
+    as canonical JSON (part of the key of a worker's pipeline cache); ``"{}"`` when none."""
+    from .options import check_settings
+    from .pipeline import METHODS
+
+    if not form.options or not form.options.strip():
+        return "{}"
+    try:
+        doc = json.loads(form.options)
+    except ValueError:
+        raise _Reject(400, "options must be a JSON object {stage: {key: value}}", "options") from None
+    if not isinstance(doc, dict) or not all(isinstance(v, dict) for v in doc.values()):
+        raise _Reject(400, "options must be a JSON object {stage: {key: value}}", "options")
+    selector = form.selector or METHODS.get(form.method, {}).get("selector")
+    backends = {"reasoner": form.reasoner, "grounder": grounder, "grasp": form.grasp, "selector": selector}
+    try:
+        checked = check_settings({str(k): dict(v) for k, v in doc.items()}, backends)
+    except AffordGraspError as e:
+        raise _Reject(400, _one_line(e).replace("--set ", "options: "), "options") from None
+    return json.dumps(checked, sort_keys=True)
 
 
 def _check_text_fields(form: _PlanForm, limits: ServiceLimits) -> "list[str] | None":
@@ -527,10 +557,11 @@ async def _handle_plan(svc: _Service, request, form: _PlanForm):
         admitted = True
         uploads = await _read_uploads(form, limits)
         g, mask_fields = _choose_grounder(svc, form, uploads)
+        options = _check_options(form, g)
         stages["receive"] = (time.perf_counter() - t_start) * 1e3
 
         t = time.perf_counter()
-        key = (form.method, form.reasoner, g, form.grasp, form.selector)
+        key = (form.method, form.reasoner, g, form.grasp, form.selector, options)
         pool = rt["pool"]
         loop = asyncio.get_running_loop()
 
@@ -622,9 +653,10 @@ def create_app(default_reasoner: str = "knowledge", workers: int | None = None,
                    reasoner: str = Form(default_reasoner, description=_UNITS["reasoner"]),
                    grounder: str | None = Form(None, description=_UNITS["grounder"]),
                    grasp: str = Form("antipodal", description=_UNITS["grasp"]),
-                   selector: str | None = Form(None, description=_UNITS["selector"])):
+                   selector: str | None = Form(None, description=_UNITS["selector"]),
+                   options: str | None = Form(None, description=_UNITS["options"])):
         form = _PlanForm(rgb, depth, camera, instruction, objects, depth_scale, mask, object_mask, part_mask,
-                         method, reasoner, grounder, grasp, selector)
+                         method, reasoner, grounder, grasp, selector, options)
         return await _handle_plan(svc, request, form)
 
     app.add_middleware(_Guard, limits=limits, token=token)
