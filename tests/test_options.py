@@ -105,3 +105,9 @@ def test_bench_selector_settings_need_a_selector(tmp_path, capsys):
     assert rc == 2 and "give --selector too" in capsys.readouterr().err
     rc = main(["bench", "--quick", "--out", str(tmp_path), "--set", "grasp.friction=1", "--no-progress"])
     assert rc == 2 and "has no option 'friction'" in capsys.readouterr().err
+
+
+def test_demo_checks_settings_before_building_a_scene(tmp_path, capsys):
+    rc = main(["demo", "--out", str(tmp_path), "--set", "selector.contact_tol=0.01"])
+    err = capsys.readouterr().err
+    assert rc == 2 and "selector backend 'ours' has no option 'contact_tol'" in err and "contact_tol_m" in err

@@ -17,10 +17,12 @@ from typing import Any
 
 import numpy as np
 
+from .. import registry
 from ..errors import InputError
+from ..options import pipeline_overrides
 from ..pipeline import METHODS, Pipeline, PipelineConfig
 from ..types import GRIPPER_DEPTH_M
-from ._common import add_sensor_argument, sensor_name
+from ._common import add_sensor_argument, add_set_argument, checked_settings, sensor_name
 
 HELP = "run the whole system once in simulation (offline, embedded defaults)"
 DESCRIPTION = __doc__
@@ -35,8 +37,10 @@ def add_arguments(p) -> None:
     p.add_argument("--seed", type=int, default=0, help="scene seed")
     add_sensor_argument(p, default="realsense")
     p.add_argument("--method", default="ours", choices=list(METHODS), help="pipeline preset (docs/PROTOCOL.md)")
-    p.add_argument("--grasp", default="antipodal", help="grasp generator backend")
-    p.add_argument("--reasoner", default="knowledge", help="reasoner backend (knowledge is offline)")
+    p.add_argument("--grasp", default="antipodal", choices=registry.names("grasp"), help="grasp generator backend")
+    p.add_argument("--reasoner", default="knowledge", choices=registry.names("reasoner"),
+                   help="reasoner backend (knowledge is offline)")
+    add_set_argument(p)
     p.add_argument("--max-actions", type=int, default=1, metavar="K",
                    help="physical actions allowed (default 1: one grasp); with K > 1 a blocking neighbour is "
                         "moved aside and a failed grasp retried (docs/PROTOCOL.md section 10)")
@@ -91,7 +95,10 @@ def run(args) -> int:
     sensor = _check_args(args)
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
-    cfg = PipelineConfig.for_method(args.method, reasoner=args.reasoner, grounder="oracle", grasp=args.grasp)
+    backends = {"reasoner": args.reasoner, "grounder": "oracle", "grasp": args.grasp,
+                "selector": METHODS[args.method].get("selector")}
+    cfg = PipelineConfig.for_method(args.method, reasoner=args.reasoner, grounder="oracle", grasp=args.grasp,
+                                    **pipeline_overrides(checked_settings(args, backends)))
     pipe = Pipeline(cfg)
     target_cat = _target_category(args, pipe)
     print(f"scene: {args.setting}, target category {target_cat!r} (seed {args.seed}), sensor {sensor}")
