@@ -1,10 +1,15 @@
 """Error types. Anything derived from :class:`AffordGraspError` is a user-facing
 problem: the CLI prints its message on one line and exits with code 2, the
-HTTP service answers 4xx."""
+HTTP service answers 4xx. Each carries the failure word an episode records for it
+(:class:`affordgrasp.failures.Failure`)."""
+
+from .failures import Failure
 
 
 class AffordGraspError(Exception):
     """Base class of errors caused by input, configuration or an external service."""
+
+    failure: Failure = Failure.ERROR
 
 
 class InputError(AffordGraspError, ValueError):
@@ -30,11 +35,21 @@ class ReasonerError(AffordGraspError, RuntimeError):
 
 
 class GroundingError(AffordGraspError, RuntimeError):
-    """The object or part could not be found in the image."""
+    """The object could not be found in the image."""
+
+    failure = Failure.NO_OBJECT
+
+
+class PartGroundingError(GroundingError):
+    """The object was found but has no such part (the reasoner named a part it lacks)."""
+
+    failure = Failure.NO_PART
 
 
 class GraspError(AffordGraspError, RuntimeError):
     """No grasp could be generated or selected."""
+
+    failure = Failure.NO_GRASP
 
 
 def require(module: str, extra: str, package: str | None = None):

@@ -32,6 +32,7 @@ from .cloud import (
     snap_mask,
 )
 from .errors import ConfigError, GraspError, InputError
+from .failures import Failure
 from .grasping.base import GraspContext
 from .protocol import METHODS as PROTOCOL_METHODS
 from .types import GRIPPER_DEPTH_M, Affordance, Grasps, Grounding, Observation, transform_points
@@ -139,7 +140,7 @@ class PlanResult:
     timings_ms: dict[str, float]
     observation: Observation
     backends: dict[str, str]
-    failure: str | None = None  # None, or a reason word: no_object, no_part, no_grasp
+    failure: Failure | None = None  # None, or Failure.NO_OBJECT / NO_PART / NO_GRASP
     message: str = ""
     n_proposed: int = 0
     #: where "up" and the table came from: "camera_pose", "plane_fit" (with the plane) or "none"
@@ -483,15 +484,16 @@ class Pipeline:
         cl = self._clouds(observation, grounding)
         timings["cloud"] = (time.perf_counter() - t0) * 1e3
 
-        def _result(grasps: Grasps, failure: str | None, message: str, n: int = 0) -> PlanResult:
+        def _result(grasps: Grasps, failure: Failure | None, message: str, n: int = 0) -> PlanResult:
             return PlanResult(affordance, grounding, grasps, timings, observation, backends, failure, message, n,
                               cl.support_source, cl.support, int(cl.dropped.sum()), int(cl.filled.sum()))
 
         if grounding is not None and cfg.cloud == "part" and len(cl.part_pts) == 0:
-            return _result(Grasps.empty(), "no_part",
+            return _result(Grasps.empty(), Failure.NO_PART,
                            f"the part '{affordance.part}' of the {affordance.object} has no valid depth in view")
         if cl.target_pts is None or len(cl.target_pts) == 0:
-            return _result(Grasps.empty(), "no_object", "the target cloud is empty (the mask covers no valid depth)")
+            return _result(Grasps.empty(), Failure.NO_OBJECT,
+                           "the target cloud is empty (the mask covers no valid depth)")
         context = GraspContext(points_cam=cl.target_pts, scene_points_cam=cl.scene_pts,
                                T_world_camera=cl.T_support, object_points_cam=cl.object_pts,
                                part_points_cam=cl.part_pts,
@@ -501,7 +503,8 @@ class Pipeline:
         timings["grasp"] = (time.perf_counter() - t0) * 1e3
         n = len(grasps)
         if n == 0:
-            return _result(grasps, "no_grasp", "no grasp found: " + str(grasps.info.get("reason", "none proposed")))
+            return _result(grasps, Failure.NO_GRASP,
+                           "no grasp found: " + str(grasps.info.get("reason", "none proposed")))
         t0 = time.perf_counter()
         sel_grounding = grounding
         if grounding is not None and cl.snap:
@@ -509,6 +512,6 @@ class Pipeline:
         ranked = self.selector.select(grasps, sel_grounding, cl.observation, context)
         timings["select"] = (time.perf_counter() - t0) * 1e3
         if len(ranked) == 0:
-            return _result(ranked, "no_grasp", "no grasp survived selection: "
+            return _result(ranked, Failure.NO_GRASP, "no grasp survived selection: "
                            + str(ranked.info.get("reason", "all rejected")), n)
         return _result(ranked, None, "", n)

@@ -19,6 +19,7 @@ from typing import Any
 import numpy as np
 
 from ..errors import AffordGraspError
+from ..failures import Failure, of_error, recorded
 from ..pipeline import Pipeline, PipelineConfig
 
 _PIPELINES: dict[str, Pipeline] = {}
@@ -132,7 +133,7 @@ def _record_plan(record: dict[str, Any], result) -> bool:
         record["reasoning"] = result.affordance.reasoning[:300]
     record["n_grasps"] = result.n_proposed
     if not result.ok:
-        record["failure"] = {"no_part": "no_grasp", "no_object": "no_object"}.get(result.failure, "no_grasp")
+        record["failure"] = recorded(result.failure or Failure.NO_GRASP)
         record["error"] = result.message
         return False
     return True
@@ -150,7 +151,7 @@ def _execute_and_record(scene, record: dict[str, Any], result, method: str) -> N
     outcome = execute_grasp(scene, T_world_grasp, float(result.grasps.width_m[0]))
     record["timings_ms"]["execute"] = (time.perf_counter() - t0) * 1e3
     record.update(success=bool(outcome.success), lifted=bool(outcome.lifted), on_part=bool(outcome.on_part),
-                  failure=None if outcome.success else (outcome.failure or "slipped"))
+                  failure=None if outcome.success else (outcome.failure or Failure.SLIPPED))
     record["outcome"] = {k: v for k, v in outcome.to_dict().items() if k != "details"}
     held = outcome.details.get("held_object") if outcome.details else None
     if outcome.details:
@@ -178,7 +179,7 @@ def _one_shot(record: dict[str, Any], pipe, scene, method: str) -> None:
                            reasoner=reasoner, extra={"reachable": reachable})
     except AffordGraspError as e:
         msg = str(e)
-        record["failure"] = "no_object" if "not in view" in msg or "object" in msg.lower() else "error"
+        record["failure"] = recorded(of_error(e))
         record["error"] = msg
         return
     if _record_plan(record, result):
@@ -201,11 +202,11 @@ def run_episode(spec) -> dict[str, Any]:
         _one_shot(record, pipe, scene, spec.method)
         return record
     except AffordGraspError as e:
-        record["failure"] = "error"
+        record["failure"] = Failure.ERROR
         record["error"] = str(e)
         return record
     except Exception as e:  # noqa: BLE001 - a bug must not lose the benchmark: recorded, with its traceback tail
-        record["failure"] = "error"
+        record["failure"] = Failure.ERROR
         record["error"] = f"{type(e).__name__}: {e}"
         record["traceback"] = traceback.format_exc()[-2000:]
         return record

@@ -29,6 +29,7 @@ from collections.abc import Callable, Generator, Iterator, Sequence
 from typing import Any
 
 from ..errors import ConfigError, InputError, MissingExtraError, require
+from ..failures import Failure
 from .spec import EpisodeSpec
 
 DEFAULT_EPISODE_FN = "affordgrasp.bench.episode:run_episode"
@@ -89,7 +90,7 @@ def error_record(spec: EpisodeSpec, message: str, tb: str | None = None) -> dict
     rec = {
         "method": spec.method, "setting": spec.setting, "object": spec.object, "seed": spec.seed,
         **RECORD_DEFAULTS,
-        "failure": "error",
+        "failure": Failure.ERROR,
         "error": message,
         "backends": {k: spec.backends.get(k) for k in ("reasoner", "grounder", "grasp")},
         "timings_ms": {},
@@ -123,7 +124,7 @@ def _finish(spec: EpisodeSpec, rec: Any, wall_ms: float) -> dict:
                 if rec["success"]:
                     rec["failure"] = None
                 elif not rec["failure"]:
-                    rec["failure"] = "unknown"
+                    rec["failure"] = Failure.UNKNOWN
     rec["key"] = spec.key()
     rec["spec"] = spec.to_dict()
     rec["wall_ms"] = round(wall_ms, 3)
@@ -173,7 +174,7 @@ CRASH_ATTEMPTS = 2
 def timeout_record(spec: EpisodeSpec, limit_s: float) -> dict:
     """The record of an episode stopped at its time limit: ``failure: "timeout"``."""
     return {**error_record(spec, f"the episode ran past its time limit of {limit_s:g} s and was stopped"),
-            "failure": "timeout"}
+            "failure": Failure.TIMEOUT}
 
 
 def _pool_init(episode_fn: str) -> None:

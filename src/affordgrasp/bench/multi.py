@@ -36,6 +36,7 @@ from typing import Any
 import numpy as np
 
 from ..errors import AffordGraspError, InputError
+from ..failures import Failure, of_error, recorded
 from ..types import Affordance, Grasps, Grounding, Observation, transform_points
 
 
@@ -339,7 +340,7 @@ class _Loop:
                "plan": {"n_grasps": int(result.n_proposed), "n_ranked": int(len(grasps)),
                         "excluded": len(self.excluded.get("target", []))},
                "grasp": _grasp_doc(result, grasps), "success": bool(outcome.success),
-               "failure": None if outcome.success else (outcome.failure or "slipped"),
+               "failure": None if outcome.success else (outcome.failure or Failure.SLIPPED),
                "outcome": {k2: v for k2, v in outcome.to_dict().items() if k2 != "details"},
                "phase": (outcome.details or {}).get("phase"), "held_object": held,
                "timings_ms": {"execute": round(ms, 1)}}
@@ -442,7 +443,8 @@ class _Loop:
                 self.excluded.setdefault(key, []).append(T_w)
                 self.lowered_retreat(outcome)
             act["success"] = bool(held and act.get("place", {}).get("placed"))
-            act["failure"] = None if act["success"] else ("not_placed" if held else (outcome.failure or "slipped"))
+            act["failure"] = None if act["success"] else (
+                Failure.NOT_PLACED if held else (outcome.failure or Failure.SLIPPED))
             self.actions.append(_jsonable(act))
             return True
         self.out["blocker"] = {"source": source, "ranked": summary,
@@ -467,7 +469,7 @@ class _Loop:
                 result, grasps = self.plan_target(obs, visible, ctx)
             except AffordGraspError as e:
                 msg = str(e)
-                self.out.update(failure="no_object" if "not in view" in msg or "object" in msg.lower() else "error",
+                self.out.update(failure=recorded(of_error(e)),
                                 error=msg, stop="plan error")
                 break
             if k == 0:
@@ -484,7 +486,7 @@ class _Loop:
                 if self.grasp_target(k, result, grasps, why):
                     break
                 continue
-            self.out["failure"] = {"no_part": "no_grasp", "no_object": "no_object"}.get(result.failure, "no_grasp")
+            self.out["failure"] = recorded(result.failure or Failure.NO_GRASP)
             self.out["error"] = result.message if not result.ok else "every grasp is near a failed one"
             if self.out["failure"] != "no_grasp" or not self.pipe.config.use_reasoner:
                 self.out["stop"] = "no target to clear the way to"
@@ -531,7 +533,7 @@ def _first_action_failure(out: dict) -> str | None:
     first = out.get("first_plan")
     if first is not None and not first.ok:
         return {"no_part": "no_grasp", "no_object": "no_object"}.get(first.failure, "no_grasp")
-    return out.get("failure") or "no_grasp"
+    return out.get("failure") or Failure.NO_GRASP
 
 
 def multi_record(record: dict, out: dict, max_actions: int, method: str) -> dict:
@@ -598,10 +600,10 @@ def run_multi_episode(spec, max_actions: int) -> dict[str, Any]:
                                 oracle_grounding=cfg.use_reasoner and cfg.grounder == "oracle")
         return multi_record(record, out, max_actions, method)
     except AffordGraspError as e:
-        record.update(failure="error", error=str(e), max_actions=int(max_actions))
+        record.update(failure=Failure.ERROR, error=str(e), max_actions=int(max_actions))
         return record
     except Exception as e:  # noqa: BLE001 - a bug must not lose the benchmark: recorded, with its traceback tail
-        record.update(failure="error", error=f"{type(e).__name__}: {e}", max_actions=int(max_actions),
+        record.update(failure=Failure.ERROR, error=f"{type(e).__name__}: {e}", max_actions=int(max_actions),
                       traceback=traceback.format_exc()[-2000:])
         return record
     finally:

@@ -15,14 +15,17 @@ from collections.abc import Iterable, Mapping, Sequence
 from pathlib import Path
 from typing import Any
 
+from ..failures import Failure
 from .reference import PAPER_NAMES, REPORTED_AVG, REPORTED_GSR, RUNS_PER_CELL
 from .spec import METHODS, PAPER_OBJECTS, SETTINGS, EpisodeSpec, canonical_order, key_of
 
 SCHEMA_VERSION = 1
 #: Blocks of a summary that depend on machine speed or the invocation, not on the outcomes.
 NONDETERMINISTIC_BLOCKS = ("timings_ms", "meta")
-FAILURE_REASONS = ("no_object", "wrong_object", "no_grasp", "unreachable", "collision", "wrong_part",
-                   "slipped", "error")
+#: Failure words in the report's column order (see :class:`affordgrasp.failures.Failure`).
+FAILURE_REASONS = tuple(f.value for f in (Failure.NO_OBJECT, Failure.WRONG_OBJECT, Failure.NO_GRASP,
+                                          Failure.UNREACHABLE, Failure.COLLISION, Failure.WRONG_PART,
+                                          Failure.SLIPPED, Failure.ERROR))
 
 
 def _rate(num: int, den: int) -> float | None:

@@ -35,7 +35,7 @@ from typing import Any
 
 import numpy as np
 
-from ..errors import GroundingError, InputError
+from ..errors import GroundingError, InputError, PartGroundingError
 from ..types import Affordance, Grounding, Observation
 from .classes import BACKGROUND, CLASSES, OBJECT_CATEGORIES, class_names
 
@@ -427,7 +427,7 @@ class LearnedGrounder:
         want_part = normalise_label(affordance.part)
         by_norm = {normalise_label(p): p for p in parts}
         if want_part not in by_norm:
-            raise GroundingError(f"object {want!r} has no part {affordance.part!r}; its parts: {', '.join(parts)}")
+            raise PartGroundingError(f"object {want!r} has no part {affordance.part!r}; its parts: {', '.join(parts)}")
         idx = [CLASSES.index((want, p)) for p in parts]
         pp = probs[..., idx]
         pp = pp / np.maximum(pp.sum(-1, keepdims=True), 1e-8)

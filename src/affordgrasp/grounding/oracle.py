@@ -14,7 +14,7 @@ from typing import Any
 
 import numpy as np
 
-from ..errors import GroundingError, InputError
+from ..errors import GroundingError, InputError, PartGroundingError
 from ..types import Affordance, Grounding, Observation
 
 
@@ -79,7 +79,7 @@ class OracleGrounder:
         parts = {normalise_label(p): p for (i, p) in part_masks if int(i) == chosen}
         want_part = normalise_label(affordance.part)
         if want_part not in parts:
-            raise GroundingError(f"object {visible[chosen]!r} has no part {affordance.part!r}; its parts: "
+            raise PartGroundingError(f"object {visible[chosen]!r} has no part {affordance.part!r}; its parts: "
                                  f"{', '.join(sorted(parts.values())) if parts else '(none)'}")
         part_mask = np.asarray(part_masks[(chosen, parts[want_part])]).astype(bool)
         if part_mask.shape != shape:

@@ -22,6 +22,7 @@ import numpy as np
 import pybullet as p
 
 from ..errors import InputError
+from ..failures import Failure
 from ..types import GRIPPER_MAX_WIDTH_M, Outcome, transform_points
 from .robot import READY_JOINTS
 from .success import LIFT_MIN_M, OTHERS_MAX_M, body_positions, judge, sample_hold
@@ -444,7 +445,7 @@ def _transit(run: _Execution, T_pre: np.ndarray, q_pre, q_above) -> Outcome | No
     run.frame()
     disp = run.moved()
     if max(disp.values()) > cfg.moved_tol_m:
-        return run.fail("collision", phase="transit",
+        return run.fail(Failure.COLLISION, phase="transit",
                         moved_m={int(b): round(v, 4) for b, v in disp.items() if v > 0.005})
     return None
 
@@ -462,12 +463,12 @@ def _approach(run: _Execution, T: np.ndarray) -> Outcome | None:
     err = float(np.linalg.norm(robot.T_world_grasp()[:3, 3] - T[:3, 3]))
     run.details["approach_error_m"] = round(err, 4)
     if max(disp.values()) > cfg.moved_tol_m:
-        return run.fail("collision", phase="approach",
+        return run.fail(Failure.COLLISION, phase="approach",
                         moved_m={int(b): round(v, 4) for b, v in disp.items() if v > 0.005})
     if run.table_id is not None and _touching(run.client, robot.body_id, run.table_id):
-        return run.fail("collision", phase="approach", touched="table")
+        return run.fail(Failure.COLLISION, phase="approach", touched="table")
     if not ok and err > cfg.reach_tol_m:
-        return run.fail("collision", phase="approach", blocked=True)
+        return run.fail(Failure.COLLISION, phase="approach", blocked=True)
     return None
 
 
@@ -536,7 +537,7 @@ def _execute(scene, T: np.ndarray, width_m: float | None, cfg: ExecConfig,
     q_grasp = robot.solve_ik(T)
     q_pre = robot.solve_ik(T_pre, seed=q_grasp) if q_grasp is not None else None
     if q_grasp is None or q_pre is None:
-        return run.fail("unreachable", phase="ik", ik_grasp=q_grasp is not None, ik_pregrasp=q_pre is not None)
+        return run.fail(Failure.UNREACHABLE, phase="ik", ik_grasp=q_grasp is not None, ik_pregrasp=q_pre is not None)
     q_above = robot.solve_ik(T_above, seed=q_pre)
 
     opening = GRIPPER_MAX_WIDTH_M if width_m is None or not np.isfinite(width_m) else \

@@ -21,6 +21,7 @@ from dataclasses import dataclass, field
 import numpy as np
 import pybullet as p
 
+from ..failures import Failure
 from ..types import Outcome
 
 #: Target rise needed (metres).
@@ -82,7 +83,7 @@ def judge(target_id: int, part_links, other_ids, z0: dict[int, float], samples: 
     part = {int(v) for v in part_links}
     det = dict(details or {})
     if not samples:
-        return Outcome(False, failure="slipped", details={**det, "reason": "no hold samples"})
+        return Outcome(False, failure=Failure.SLIPPED, details={**det, "reason": "no hold samples"})
     rises = [s.heights[target_id] - z0[target_id] for s in samples]
     lifted = bool(min(rises) >= lift_min_m)
     last = samples[-1]
@@ -96,13 +97,13 @@ def judge(target_id: int, part_links, other_ids, z0: dict[int, float], samples: 
     failure = None
     if not success:
         if not lifted:
-            failure = "wrong_object" if (disturbed or holds_other) else "slipped"
+            failure = Failure.WRONG_OBJECT if (disturbed or holds_other) else Failure.SLIPPED
         elif disturbed:
-            failure = "wrong_object"
+            failure = Failure.WRONG_OBJECT
         elif not both:
-            failure = "slipped"
+            failure = Failure.SLIPPED
         else:
-            failure = "wrong_part"
+            failure = Failure.WRONG_PART
     det.update({"target_rise_m": float(rises[-1]), "target_rise_min_m": float(min(rises)),
                 "other_max_rise_m": float(max(other_rise.values())) if other_rise else 0.0,
                 "finger_target_links": {int(f): sorted(last.finger_links_on_target.get(int(f), ()))
