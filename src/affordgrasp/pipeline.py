@@ -460,8 +460,8 @@ class Pipeline:
 
         ``reasoner`` / ``grounder`` override the configured instances (the
         simulator's oracle backends are per-episode). ``extra`` reaches the
-        generator and selector through ``GraspContext.extra`` (e.g. a
-        reachability callback).
+        generator and selector through ``GraspContext.extra`` (its keys are documented there);
+        ``extra["reachable"]`` (the robot's reachability callback) becomes ``GraspContext.reachable``.
         """
         cfg = self.config
         timings: dict[str, float] = {}
@@ -494,10 +494,10 @@ class Pipeline:
         if cl.target_pts is None or len(cl.target_pts) == 0:
             return _result(Grasps.empty(), Failure.NO_OBJECT,
                            "the target cloud is empty (the mask covers no valid depth)")
+        hints = {"instruction": instruction, **(extra or {})}
         context = GraspContext(points_cam=cl.target_pts, scene_points_cam=cl.scene_pts,
                                T_world_camera=cl.T_support, object_points_cam=cl.object_pts,
-                               part_points_cam=cl.part_pts,
-                               extra={"instruction": instruction, **(extra or {})})
+                               part_points_cam=cl.part_pts, reachable=hints.pop("reachable", None), extra=hints)
         t0 = time.perf_counter()
         grasps = self.generator.propose(context)
         timings["grasp"] = (time.perf_counter() - t0) * 1e3

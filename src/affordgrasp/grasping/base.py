@@ -24,9 +24,17 @@ class GraspContext:
     collision checks. T_world_camera: camera pose, when known (gives gravity).
     part_points_cam: (P, 3) the points of the grounding's part mask, when the caller has them
     (the pipeline does): selectors use them instead of back-projecting the mask again.
+    reachable: the robot's reachability check, ``reachable(T_camera_grasp (4, 4)) -> bool`` (IK for
+    the grasp and its pre-grasp, arm clear of the scene; see
+    :func:`affordgrasp.sim.execution.make_reachable`), or None; read through :func:`reachability`.
     reach_memo: the answers of the reachability callback so far (pose bytes -> bool, and the
     callback they came from under "callback"), shared
     by the generator and the selector of one plan so that no pose is checked twice.
+    extra: optional hints for particular backends: ``table_z_world`` (antipodal: the table's height
+    in the world frame, metres, when the caller knows it), ``up_cam`` (contact_graspnet: the up
+    direction in the camera frame), ``full_scene`` (contact_graspnet: True / False overrides whether
+    the network sees the scene around the target), ``instruction`` (the request's text, for
+    logging). ``reachable`` given here instead of as the field is still honoured.
     """
 
     points_cam: np.ndarray
@@ -35,6 +43,7 @@ class GraspContext:
     object_points_cam: np.ndarray | None = None
     extra: dict[str, Any] = field(default_factory=dict)
     part_points_cam: np.ndarray | None = None
+    reachable: Callable[[np.ndarray], bool] | None = field(default=None, repr=False, compare=False)
     reach_memo: dict[Any, Any] = field(default_factory=dict, repr=False, compare=False)
 
 
@@ -49,10 +58,15 @@ def _pose_key(pose: np.ndarray) -> bytes:
 
 
 def reachability(context: GraspContext | None) -> Callable[[np.ndarray], bool] | None:
-    """``context.extra["reachable"]`` (pose -> bool) wrapped so that a callback that raises counts
-    as reachable (a broken check must not lose the grasps) and that each pose is checked once per
-    context (``context.reach_memo``); None when there is no callback."""
-    reach = context.extra.get("reachable") if context is not None and isinstance(context.extra, dict) else None
+    """``context.reachable`` (pose -> bool; ``context.extra["reachable"]`` when the field is unset)
+    wrapped so that a callback that raises counts as reachable (a broken check must not lose the
+    grasps) and that each pose is checked once per context (``context.reach_memo``); None when there
+    is no callback."""
+    if context is None:
+        return None
+    reach = context.reachable
+    if reach is None and isinstance(context.extra, dict):
+        reach = context.extra.get("reachable")
     if not callable(reach):
         return None
     memo = context.reach_memo

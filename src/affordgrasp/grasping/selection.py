@@ -10,7 +10,7 @@
   3D points and neither finger pad sweeping through the object's other parts,
   score / distance to the part centroid with a 1 cm floor, grasps crowding
   the object's other parts down-weighted, and a reachability check
-  through ``context.extra["reachable"]``.
+  through ``context.reachable``.
 
 Every selector returns a re-ordered (possibly filtered) :class:`Grasps`; its
 ``info["selector"]`` names the rule and ``info["reason"]`` says why it is
@@ -181,7 +181,7 @@ class PartContactSelector:
     fingertip centre is closer than ``min_clearance_m`` to the object's other parts
     (object points farther than ``other_part_gap_m`` from the part, when
     ``context.object_points_cam`` is given) down-weighted by ``crowded_factor``;
-    then the first reachable one (``context.extra["reachable"](T_camera_grasp) ->
+    then the first reachable one (``context.reachable(T_camera_grasp) ->
     bool``, at most ``max_reach_checks`` tries) goes first.
 
     contact_tol_m: a contact counts as on the part within this distance of a part point (metres).
