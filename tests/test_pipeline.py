@@ -67,7 +67,7 @@ def test_graspnet_preset_runs_on_the_scene_cloud(obs):
     pipe = Pipeline(PipelineConfig.for_method("graspnet"))
     res = pipe.plan(obs, "")  # no reasoner: the instruction is not needed
     assert res.ok, res.message
-    assert res.affordance is None and res.grounding is None and pipe._reasoner is None
+    assert res.affordance is None and res.grounding is None and not pipe.built("reasoner")
     assert set(res.timings_ms) == {"cloud", "grasp", "select"}
     doc = res.to_json()
     assert {"affordance", "backends", "frames", "grasp", "timings_ms", "n_proposed", "failure", "message",

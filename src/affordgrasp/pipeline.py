@@ -334,36 +334,37 @@ class Pipeline:
 
     def __init__(self, config: PipelineConfig | None = None):
         self.config = config or PipelineConfig()
-        self._reasoner = None
-        self._grounder = None
-        self._generator = None
-        self._selector = None
+        self._backends: dict[str, Any] = {}
         self._cleaning = DepthCleaning(**self.config.depth_cleaning)
 
     # Backends are built lazily so that e.g. the graspnet baseline never loads the reasoner.
+    def _backend(self, kind: str):
+        """The stage's backend (``kind``: reasoner, grounder, grasp, selector), built on first use from
+        the configuration's name and ``<kind>_options``."""
+        if kind not in self._backends:
+            self._backends[kind] = registry.create(kind, getattr(self.config, kind),
+                                                   **getattr(self.config, f"{kind}_options"))
+        return self._backends[kind]
+
+    def built(self, kind: str) -> bool:
+        """Whether the stage's backend has been built (it is built on first use)."""
+        return kind in self._backends
+
     @property
     def reasoner(self):
-        if self._reasoner is None:
-            self._reasoner = registry.create("reasoner", self.config.reasoner, **self.config.reasoner_options)
-        return self._reasoner
+        return self._backend("reasoner")
 
     @property
     def grounder(self):
-        if self._grounder is None:
-            self._grounder = registry.create("grounder", self.config.grounder, **self.config.grounder_options)
-        return self._grounder
+        return self._backend("grounder")
 
     @property
     def generator(self):
-        if self._generator is None:
-            self._generator = registry.create("grasp", self.config.grasp, **self.config.grasp_options)
-        return self._generator
+        return self._backend("grasp")
 
     @property
     def selector(self):
-        if self._selector is None:
-            self._selector = registry.create("selector", self.config.selector, **self.config.selector_options)
-        return self._selector
+        return self._backend("selector")
 
     def _sensor_depth(self, observation: Observation, grounding: Grounding | None):
         """The depth the clouds are built from: (depth, dropped (H, W) bool, filled (H, W) bool,
