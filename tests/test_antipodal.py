@@ -16,7 +16,7 @@ from affordgrasp.grasping.base import REACH_DEFERRED, GraspContext
 from affordgrasp.grasping.collision import PANDA_HAND
 from affordgrasp.grasping.normals import estimate_normals, voxel_downsample
 from affordgrasp.grasping.selection import TopScoreSelector
-from affordgrasp.grasping.synthetic import (
+from affordgrasp.testing import (
     default_intrinsics,
     look_at_camera,
     mug_meshes,

@@ -14,7 +14,7 @@ from affordgrasp.grasping.antipodal import (
 )
 from affordgrasp.grasping.base import GraspContext
 from affordgrasp.grasping.collision import PANDA_HAND, enclosure_fraction
-from affordgrasp.grasping.synthetic import look_at_camera
+from affordgrasp.testing import look_at_camera
 from affordgrasp.types import GRIPPER_DEPTH_M, invert_transform, transform_points
 
 T_WC = look_at_camera([0.0, -0.45, 0.55], [0.0, 0.0, 0.0])

@@ -1,4 +1,5 @@
-"""Synthetic RGB-D scenes for tests: trimesh shapes point-splatted into a depth image with exact masks.
+"""Test fixtures (``affordgrasp.testing``): synthetic RGB-D scenes, trimesh shapes point-splatted into a
+depth image with exact masks, for the tests of the stages without the simulator.
 
 :func:`render_meshes` renders meshes above a table plane; :func:`synthetic_clutter` builds a mug
 among boxes and cylinders; :func:`look_at_camera` and :func:`default_intrinsics` give a camera.
@@ -10,7 +11,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from ..types import CameraIntrinsics, Observation
+from .types import CameraIntrinsics, Observation
 
 
 def look_at_camera(eye, target, up=(0.0, 0.0, 1.0)) -> np.ndarray:
