@@ -32,7 +32,8 @@ Pipeline (all vectorised numpy / scipy):
 from __future__ import annotations
 
 import time
-from dataclasses import dataclass, fields
+from dataclasses import dataclass, field, fields
+from enum import IntEnum
 
 import numpy as np
 from scipy.spatial import cKDTree
@@ -42,6 +43,7 @@ from ..types import GRIPPER_DEPTH_M, GRIPPER_MAX_WIDTH_M, Grasps
 from .base import REACH_DEFERRED, GraspContext, reachability
 from .collision import (
     PANDA_HAND,
+    Reject,
     enclosure_fraction,
     evaluate_candidates,
     lowest_point_z,
@@ -127,6 +129,17 @@ class AntipodalConfig:
         camera: 0.1-0.55, the noise above the part counting as enclosed - and it slips); above, the
         score is multiplied by a factor rising linearly to 1 at ``enclosure_full`` (fingertips down
         to the table: 0.9-1).
+    score_weights: weights of the five terms of a grasp's score (they sum to 1): friction alignment
+        of the contact normals with the closing axis, width (room left in the hand), support (target
+        points between the fingers), approach along gravity, contact depth on the fingers.
+    score_width_ramp_m / score_narrow_ramp_m: the width term rises from 0 at ``max_width_m`` to 1
+        this much narrower, and from 0 at ``min_width_m`` to 1 this much wider (metres).
+    score_support_points: target points between the fingers that give the full support term.
+    score_contact_z_m / score_contact_z_range_m: the contact depth term is 1 with the contacts this
+        far along the approach from the fingertip centre (metres, fingertip frame; negative: towards
+        the palm) and falls to 0 this far from it.
+    score_torque_weight: with the object's cloud, the score is blended with the gravity-torque term
+        (closing line near the object's centroid, ``torque_scale_m``) at this weight.
     seed: RNG seed (deterministic sampling).
     """
 
@@ -181,6 +194,13 @@ class AntipodalConfig:
     enclosure_beyond_m: float = 0.02
     enclosure_floor: float = 0.6
     enclosure_full: float = 0.9
+    score_weights: tuple = (0.3, 0.1, 0.2, 0.25, 0.15)
+    score_width_ramp_m: float = 0.015
+    score_narrow_ramp_m: float = 0.004
+    score_support_points: float = 25.0
+    score_contact_z_m: float = -0.005
+    score_contact_z_range_m: float = 0.03
+    score_torque_weight: float = 0.15
     seed: int = 0
 
     def __post_init__(self) -> None:
@@ -445,7 +465,69 @@ def fill_occluded(scene_cam: np.ndarray, own_cam: np.ndarray, depth_m: float, st
     return np.concatenate([scene_cam, filled]) if len(filled) else scene_cam
 
 
+class Source(IntEnum):
+    """Where a candidate frame came from (``Grasps.info["from_pairs"]`` counts the first)."""
+
+    PAIR = 0  #: an antipodal pair of target points
+    REGION = 1  #: a closing-region frame at a seed
+    SIDE = 2  #: a side approach (seeds and an upright part's axis)
+    AXIS = 3  #: across the long axis of a part lying on the table
+
+
+@dataclass
+class _Table:
+    """The table as one proposal sees it: its height (world z, metres, None when unknown), the scene
+    without it, the target and object clouds cut at its band, whether the depth is noisy (the band
+    wider than its least value), the target's points inside the band (kept as obstacles on noisy
+    depth) and the points of a part lying on the table (for the enclosure test, or None)."""
+
+    table_z: float | None
+    scene: np.ndarray
+    tgt: np.ndarray
+    obj: np.ndarray | None
+    noisy: bool
+    low_target: np.ndarray
+    encl_pts: np.ndarray | None
+
+
+@dataclass
+class _Prepared:
+    """What every candidate source and check of one proposal shares (camera frame, metres): the
+    subsampled target cloud with its normals and seed points, the obstacle cloud (which of its points
+    are the target's, its KD-tree, its coarser palm copy), the object cloud, gravity, the camera pose
+    and table, the collision threshold, the enclosure cloud, the friction cone, the reference
+    direction of the closing axes and the number of antipodal pairs found."""
+
+    tgt: np.ndarray
+    t_normals: np.ndarray
+    p: np.ndarray  # seed points
+    n_p: np.ndarray  # their normals
+    scn: np.ndarray
+    scn_is_target: np.ndarray
+    s_tree: cKDTree
+    palm_cloud: np.ndarray
+    obj: np.ndarray | None
+    g: np.ndarray
+    T_wc: np.ndarray | None
+    table_z: float | None
+    use_table: bool
+    noisy: bool
+    min_hits: int
+    encl_pts: np.ndarray | None
+    encl_tree: cKDTree | None
+    cos_cone: float
+    ref: np.ndarray = field(default_factory=lambda: np.zeros(3))
+    n_pairs: int = 0
+
+    def __post_init__(self) -> None:
+        ref = np.cross(self.g, [1.0, 0.0, 0.0])
+        if np.linalg.norm(ref) < 1e-3:
+            ref = np.cross(self.g, [0.0, 0.0, 1.0])
+        self.ref = _unit(ref)
+
+
 class AntipodalGenerator:
+
     """Antipodal grasp generator; ``AntipodalGenerator(**AntipodalConfig fields)``.
 
     ``propose(context)`` returns :class:`Grasps` in the camera frame (gripper
@@ -473,8 +555,42 @@ class AntipodalGenerator:
 
     # ------------------------------------------------------------------
     def propose(self, context: GraspContext) -> Grasps:
+        """Grasps on ``context.points_cam``: antipodal pairs and closing-region frames first; with
+        fewer than ``side_trigger`` survivors, frames across the part's long axis, then side
+        approaches (each source's candidates evaluated once, everything ranked again)."""
         t0 = time.perf_counter()
         cfg = self.config
+        pr = self._prepare(context)
+        if isinstance(pr, str):
+            return self._empty(pr, t0)
+        R_list, c_list, src_list = self._pair_frames(pr)
+        for R_k, c_k in self._region_frames(pr):
+            R_list.append(R_k)
+            c_list.append(c_k)
+            src_list.append(np.full(len(c_k), int(Source.REGION)))
+        if not R_list and cfg.side_azimuths <= 0:
+            return self._empty("no candidate frames", t0)
+        parts = []
+        if R_list:
+            R1 = np.concatenate(R_list)
+            parts.append((R1, *self._evaluate(pr, R1, np.concatenate(c_list)), np.concatenate(src_list)))
+        out = self._finish(parts, context, pr, t0)
+        if len(out) < cfg.side_trigger:
+            # few grasps: frames across the part's long axis (a handle lying on the table)
+            R3, c3 = axis_frames(pr.tgt, pr.g, cfg, robust_top=pr.noisy)
+            if len(R3):
+                parts.append((R3, *self._evaluate(pr, R3, c3), np.full(len(R3), int(Source.AXIS))))
+                out = self._finish(parts, context, pr, t0)
+        if cfg.side_azimuths > 0 and len(out) < cfg.side_trigger:
+            # few (reachable) grasps from above: add side approaches and rank everything again
+            R2, c2 = self._side_candidates(pr, context)
+            if len(R2):
+                parts.append((R2, *self._evaluate(pr, R2, c2), np.full(len(R2), int(Source.SIDE))))
+                out = self._finish(parts, context, pr, t0)
+        return out
+
+    def _inputs(self, context: GraspContext) -> tuple[np.ndarray, np.ndarray, np.ndarray | None] | str:
+        """(target, scene, object) clouds of the context, checked; a reason string when too few."""
         if not isinstance(context, GraspContext):
             raise InputError("antipodal: propose() needs a GraspContext")
         target = as_cloud(context.points_cam, "target points")
@@ -483,18 +599,26 @@ class AntipodalGenerator:
         if context.object_points_cam is not None:
             obj = as_cloud(context.object_points_cam, "object points")
         if len(target) == 0:
-            return self._empty("empty cloud: the target mask has no depth", t0)
+            return "empty cloud: the target mask has no depth"
         if len(target) < MIN_POINTS:
-            return self._empty(f"too few target points ({len(target)} < {MIN_POINTS})", t0)
+            return f"too few target points ({len(target)} < {MIN_POINTS})"
         if context.T_world_camera is not None:
             T = np.asarray(context.T_world_camera, dtype=float)
             if T.shape != (4, 4) or not np.all(np.isfinite(T)):
                 raise InputError("antipodal: T_world_camera must be a finite 4x4 matrix")
-        rng = np.random.default_rng(cfg.seed)
+        return target, scene, obj
 
+    def _prepare(self, context: GraspContext) -> _Prepared | str:
+        """The clouds a proposal works on (see :class:`_Prepared`), or the reason there are none."""
+        cfg = self.config
+        inputs = self._inputs(context)
+        if isinstance(inputs, str):
+            return inputs
+        target, scene, obj = inputs
+        rng = np.random.default_rng(cfg.seed)
         tgt = voxel_downsample(target, cfg.target_voxel_m, cfg.max_target_points, cfg.seed)
         if len(tgt) < 4:
-            return self._empty("too few target points after subsampling", t0)
+            return "too few target points after subsampling"
         if len(scene) == 0:
             scene = target
         lo = tgt.min(axis=0) - cfg.scene_crop_m
@@ -503,6 +627,45 @@ class AntipodalGenerator:
         for k in (1, 2):
             inside &= (scene[:, k] >= lo[k]) & (scene[:, k] <= hi[k])
         scene = scene[inside]
+        table = self._table(context, scene, tgt, obj)
+        scn = voxel_downsample(table.scene, cfg.scene_voxel_m, cfg.max_scene_points, cfg.seed + 1)
+        if table.noisy and len(table.low_target):
+            scn = np.concatenate([scn, voxel_downsample(table.low_target, cfg.scene_voxel_m)])
+        tgt, obj = table.tgt, table.obj
+        if cfg.occlusion_fill_m > 0 and len(scn):
+            scn = fill_occluded(scn, obj if obj is not None and len(obj) else tgt, cfg.occlusion_fill_m,
+                                cfg.occlusion_fill_step_m, cfg.scene_voxel_m,
+                                None if table.table_z is None else table.table_z + cfg.table_band_m,
+                                context.T_world_camera)
+        # the target must be part of the collision cloud even when the caller forgot it
+        scn = np.concatenate([scn, tgt]) if len(scn) == 0 else scn
+        d_t, _ = cKDTree(tgt).query(scn, k=1, distance_upper_bound=cfg.scene_voxel_m)
+        scn_is_target = np.isfinite(d_t)
+        if not scn_is_target.any():
+            scn = np.concatenate([scn, tgt])
+            scn_is_target = np.r_[scn_is_target, np.ones(len(tgt), bool)]
+
+        g = gravity_in_camera(context.T_world_camera)
+        t_normals, _ = estimate_normals(tgt, cfg.normal_k)
+        s_tree = cKDTree(scn)
+        n_seeds = min(cfg.num_seeds, len(tgt))
+        seeds = rng.choice(len(tgt), n_seeds, replace=False)
+        T_wc = None if context.T_world_camera is None else np.asarray(context.T_world_camera, dtype=float)
+        noisy = table.noisy
+        min_hits = max(cfg.collision_min_points, cfg.noisy_collision_min_points) if noisy else cfg.collision_min_points
+        return _Prepared(
+            tgt=tgt, t_normals=t_normals, p=tgt[seeds], n_p=t_normals[seeds], scn=scn,
+            scn_is_target=scn_is_target, s_tree=s_tree, palm_cloud=voxel_downsample(scn, cfg.palm_voxel_m),
+            obj=obj, g=g, T_wc=T_wc, table_z=table.table_z,
+            use_table=table.table_z is not None and T_wc is not None, noisy=noisy, min_hits=min_hits,
+            encl_pts=table.encl_pts, encl_tree=cKDTree(table.encl_pts) if table.encl_pts is not None else None,
+            cos_cone=float(np.cos(np.arctan(cfg.friction_mu))))
+
+    def _table(self, context: GraspContext, scene: np.ndarray, tgt: np.ndarray, obj: np.ndarray | None
+               ) -> _Table:
+        """The table: its height (the context's ``table_z_world`` or estimated), the scene without it,
+        and what it means for the target (see :class:`_Table`)."""
+        cfg = self.config
         noisy, low_target = False, np.zeros((0, 3))
         encl_pts = None  # the points of a part lying on the table (see enclosure_part_max_m)
         table_z = context.extra.get("table_z_world") if isinstance(context.extra, dict) else None
@@ -530,80 +693,66 @@ class AntipodalGenerator:
                 low_target = tgt[tgt @ T[2, :3] + T[2, 3] <= table_z + band]
             if obj is not None and len(obj):
                 obj = obj[obj @ T[2, :3] + T[2, 3] > table_z + cut]
-        scn = voxel_downsample(scene, cfg.scene_voxel_m, cfg.max_scene_points, cfg.seed + 1)
-        if noisy and len(low_target):
-            scn = np.concatenate([scn, voxel_downsample(low_target, cfg.scene_voxel_m)])
-        if cfg.occlusion_fill_m > 0 and len(scn):
-            scn = fill_occluded(scn, obj if obj is not None and len(obj) else tgt, cfg.occlusion_fill_m,
-                                cfg.occlusion_fill_step_m, cfg.scene_voxel_m,
-                                None if table_z is None else table_z + cfg.table_band_m, context.T_world_camera)
-        # the target must be part of the collision cloud even when the caller forgot it
-        scn = np.concatenate([scn, tgt]) if len(scn) == 0 else scn
-        d_t, _ = cKDTree(tgt).query(scn, k=1, distance_upper_bound=cfg.scene_voxel_m)
-        scn_is_target = np.isfinite(d_t)
-        if not scn_is_target.any():
-            scn = np.concatenate([scn, tgt])
-            scn_is_target = np.r_[scn_is_target, np.ones(len(tgt), bool)]
-
-        g = gravity_in_camera(context.T_world_camera)
-        t_normals, _ = estimate_normals(tgt, cfg.normal_k)
-        s_tree = cKDTree(scn)
-
-        n_seeds = min(cfg.num_seeds, len(tgt))
-        seeds = rng.choice(len(tgt), n_seeds, replace=False)
-        cos_cone = float(np.cos(np.arctan(cfg.friction_mu)))
-
+        return _Table(table_z, scene, tgt, obj, noisy, low_target, encl_pts)
+    def _pair_frames(self, pr: _Prepared) -> tuple[list, list, list]:
+        """Source 1, antipodal pairs: for each seed, up to ``pairs_per_seed`` partner points across
+        the part inside both friction cones; frames closing along the pair, approaches rotated
+        about the closing axis (``approach_angles_deg``). Sets ``pr.n_pairs``."""
+        cfg = self.config
+        tgt, t_normals, p, n_p, g, cos_cone = pr.tgt, pr.t_normals, pr.p, pr.n_p, pr.g, pr.cos_cone
         R_list, c_list, src_list = [], [], []
-        # -- source 1: antipodal pairs ----------------------------------
-        p = tgt[seeds]
-        n_p = t_normals[seeds]
         t_tree = cKDTree(tgt)
         pairs = cKDTree(p).sparse_distance_matrix(t_tree, cfg.max_width_m, output_type="ndarray")
-        n_pairs = 0
-        if len(pairs):
-            i = pairs["i"].astype(int)
-            j = pairs["j"].astype(int)
-            d = tgt[j] - p[i]
-            dist = np.linalg.norm(d, axis=1)
-            ok = dist > cfg.min_width_m
-            i, j, d, dist = i[ok], j[ok], d[ok], dist[ok]
-            x = d / dist[:, None]
-            t_along = -np.einsum("ni,ni->n", d, n_p[i])
-            perp = np.linalg.norm(d + t_along[:, None] * n_p[i], axis=1)
-            a_p = -np.einsum("ni,ni->n", x, n_p[i])          # force at p pushes along +x into the surface
-            a_q = np.einsum("ni,ni->n", x, t_normals[j])     # force at q pushes along -x
-            ok = (t_along > 0) & (perp < cfg.line_radius_m + 0.1 * t_along) & \
-                 (a_p > cos_cone) & (a_q > cos_cone)
-            i, j, x, a = i[ok], j[ok], x[ok], (a_p + a_q)[ok]
-            if len(i):
-                order = np.lexsort((-a, i))
-                i, j, x = i[order], j[order], x[order]
-                first = np.r_[0, np.flatnonzero(np.diff(i)) + 1]
-                rank = np.arange(len(i)) - np.repeat(first, np.diff(np.r_[first, len(i)]))
-                keep = rank < cfg.pairs_per_seed
-                i, j, x = i[keep], j[keep], x[keep]
-                n_pairs = len(i)
-                mid = 0.5 * (p[i] + tgt[j])
-                z0 = g[None, :] - x * (x @ g)[:, None]
-                deg = np.linalg.norm(z0, axis=1) < 1e-3
-                z0[deg] = np.cross(x[deg], [1.0, 0.0, 0.0])
-                z0 = _unit(z0)
-                for ang in cfg.approach_angles_deg:
-                    z = _rotate_about(z0, x, np.deg2rad(ang))
-                    R_list.append(_frames(z, x))
-                    c_list.append(mid)
-                    src_list.append(np.zeros(len(mid), int))
-        # -- source 2: closing-region frames ----------------------------
-        approaches = [np.tile(g, (n_seeds, 1))]
-        inward = -n_p
+        if not len(pairs):
+            return R_list, c_list, src_list
+        i = pairs["i"].astype(int)
+        j = pairs["j"].astype(int)
+        d = tgt[j] - p[i]
+        dist = np.linalg.norm(d, axis=1)
+        ok = dist > cfg.min_width_m
+        i, j, d, dist = i[ok], j[ok], d[ok], dist[ok]
+        x = d / dist[:, None]
+        t_along = -np.einsum("ni,ni->n", d, n_p[i])
+        perp = np.linalg.norm(d + t_along[:, None] * n_p[i], axis=1)
+        a_p = -np.einsum("ni,ni->n", x, n_p[i])          # force at p pushes along +x into the surface
+        a_q = np.einsum("ni,ni->n", x, t_normals[j])     # force at q pushes along -x
+        ok = (t_along > 0) & (perp < cfg.line_radius_m + 0.1 * t_along) & \
+             (a_p > cos_cone) & (a_q > cos_cone)
+        i, j, x, a = i[ok], j[ok], x[ok], (a_p + a_q)[ok]
+        if not len(i):
+            return R_list, c_list, src_list
+        order = np.lexsort((-a, i))
+        i, j, x = i[order], j[order], x[order]
+        first = np.r_[0, np.flatnonzero(np.diff(i)) + 1]
+        rank = np.arange(len(i)) - np.repeat(first, np.diff(np.r_[first, len(i)]))
+        keep = rank < cfg.pairs_per_seed
+        i, j, x = i[keep], j[keep], x[keep]
+        pr.n_pairs = len(i)
+        mid = 0.5 * (p[i] + tgt[j])
+        z0 = g[None, :] - x * (x @ g)[:, None]
+        deg = np.linalg.norm(z0, axis=1) < 1e-3
+        z0[deg] = np.cross(x[deg], [1.0, 0.0, 0.0])
+        z0 = _unit(z0)
+        for ang in cfg.approach_angles_deg:
+            z = _rotate_about(z0, x, np.deg2rad(ang))
+            R_list.append(_frames(z, x))
+            c_list.append(mid)
+            src_list.append(np.full(len(mid), int(Source.PAIR)))
+        return R_list, c_list, src_list
+
+    def _region_frames(self, pr: _Prepared) -> list[tuple[np.ndarray, np.ndarray]]:
+        """Source 2, closing-region frames at each seed: approaching along gravity, and along the
+        inward normal where the surface is tilted; ``region_angles`` closing directions about the
+        approach, the fingertip centre ``region_depths_m`` below the seed. (R, centres) blocks, in order."""
+        cfg = self.config
+        g, p, ref = pr.g, pr.p, pr.ref
+        out = []
+        approaches = [np.tile(g, (len(p), 1))]
+        inward = -pr.n_p
         tilt = inward @ g
         use = (tilt > 0.2) & (tilt < 0.95)
         if use.any():
             approaches.append(np.where(use[:, None], inward, np.nan))
-        ref = np.cross(g, [1.0, 0.0, 0.0])
-        if np.linalg.norm(ref) < 1e-3:
-            ref = np.cross(g, [0.0, 0.0, 1.0])
-        ref = _unit(ref)
         for z in approaches:
             valid = np.all(np.isfinite(z), axis=1)
             if not valid.any():
@@ -618,96 +767,87 @@ class AntipodalGenerator:
                 xk = _rotate_about(x0, zz, np.pi * k / cfg.region_angles)
                 Rk = _frames(zz, xk)
                 for dep in cfg.region_depths_m:
-                    R_list.append(Rk)
-                    c_list.append(pp + dep * zz)
-                    src_list.append(np.ones(len(pp), int))
-        if not R_list and cfg.side_azimuths <= 0:
-            return self._empty("no candidate frames", t0)
-
-        def side_candidates() -> tuple[np.ndarray, np.ndarray]:
-            # horizontal approaches (parts under overhangs: stems), from the arm's reachable directions
-            dirs = side_directions(reachability(context), cfg, g, ref, tgt.mean(axis=0))
-            R_s, c_s = side_frames(p, n_p, g, dirs, cfg)
-            R_u, c_u = upright_axis_frames(tgt, g, cfg, dirs)
-            return np.concatenate([R_s, R_u]), np.concatenate([c_s, c_u])
-
-        T_wc = None if context.T_world_camera is None else np.asarray(context.T_world_camera, dtype=float)
-        use_table = table_z is not None and T_wc is not None
-        palm_cloud = voxel_downsample(scn, cfg.palm_voxel_m)
-        encl_tree = cKDTree(encl_pts) if encl_pts is not None else None
-        min_hits = max(cfg.collision_min_points, cfg.noisy_collision_min_points) if noisy else cfg.collision_min_points
-
-        def evaluate(R: np.ndarray, centres: np.ndarray):
-            """Stage 1 (closing region, fingers, table) and stage 2 (palm, approach sweep) -> (valid, ev, centres)."""
-            centres = centres.copy()
-            if use_table:
-                # raise candidates whose hand would dip below the table
-                low = lowest_point_z(R, centres, np.full(len(R), PANDA_HAND.max_width_m), -g) + T_wc[2, 3]
-                deficit = table_z + cfg.table_clearance_m + 1e-4 - low
-                fix = (deficit > 0) & (deficit < cfg.max_raise_m)
-                centres[fix] -= deficit[fix][:, None] * g[None, :]
-            ev = evaluate_candidates(R, centres, scn, scn_is_target, PANDA_HAND, cfg.open_margin_m,
-                                     cfg.min_width_m, tree=s_tree, min_hits=min_hits)
-            valid = ev["valid"] & (ev["width_m"] <= cfg.max_width_m) & (ev["support"] >= cfg.min_support)
-            if cfg.contacts_on_target:
-                on_t = np.zeros(len(valid), bool)
-                has = (ev["i_neg"] >= 0) & (ev["i_pos"] >= 0)
-                on_t[has] = scn_is_target[ev["i_neg"][has]] & scn_is_target[ev["i_pos"][has]]
-                ev["reason"][valid & ~on_t] = 3
-                valid &= on_t
-            fixed = centres + R[:, :, 0] * ev["shift_x"][:, None]
-            if use_table and valid.any():
-                # world z of a camera-frame point p is (-g) . p + T[2, 3]
-                low = lowest_point_z(R, fixed, ev["open_m"], -g) + T_wc[2, 3]
-                valid &= low > table_z + cfg.table_clearance_m
-            ev["enclosure"] = np.ones(len(valid))
-            if valid.any() and encl_tree is not None:
-                k = np.flatnonzero(valid)
-                ev["enclosure"][k] = enclosure_fraction(R[k], fixed[k], ev["open_m"][k], encl_pts, PANDA_HAND,
-                                                        cfg.enclosure_beyond_m, tree=encl_tree)
-                short = valid & (ev["enclosure"] <= cfg.enclosure_floor)
-                valid &= ~short
-                ev["reason"][short] = 5
-            if valid.any():
-                pre = ev["support"] * 0.02 + np.clip(R[:, :, 2] @ g, 0, 1)
-                cand_idx = np.flatnonzero(valid)
-                cand_idx = cand_idx[np.argsort(-pre[cand_idx], kind="stable")]
-                valid[:] = False
-                survivors = 0
-                # in batches, best preliminary score first, until enough survive
-                for a in range(0, len(cand_idx), cfg.max_stage2):
-                    batch = cand_idx[a:a + cfg.max_stage2]
-                    hit = palm_and_sweep_collision(R[batch], fixed[batch], ev["open_m"][batch], palm_cloud,
-                                                   PANDA_HAND, min_hits=min_hits)
-                    valid[batch[~hit]] = True
-                    ev["reason"][batch[hit]] = 4
-                    survivors += int((~hit).sum())
-                    if survivors >= cfg.min_survivors:
-                        break
-            return valid, ev, fixed
-
-        parts = []
-        if R_list:
-            R1 = np.concatenate(R_list)
-            parts.append((R1, *evaluate(R1, np.concatenate(c_list)), np.concatenate(src_list)))
-        out = self._finish(parts, context, cfg, scn, s_tree, obj, g, cos_cone, n_pairs, table_z, t0)
-        if len(out) < cfg.side_trigger:
-            # few grasps: frames across the part's long axis (a handle lying on the table)
-            R3, c3 = axis_frames(tgt, g, cfg, robust_top=noisy)
-            if len(R3):
-                parts.append((R3, *evaluate(R3, c3), np.full(len(R3), 3)))
-                out = self._finish(parts, context, cfg, scn, s_tree, obj, g, cos_cone, n_pairs, table_z, t0)
-        if cfg.side_azimuths > 0 and len(out) < cfg.side_trigger:
-            # few (reachable) grasps from above: add side approaches and rank everything again
-            R2, c2 = side_candidates()
-            if len(R2):
-                parts.append((R2, *evaluate(R2, c2), np.full(len(R2), 2)))
-                out = self._finish(parts, context, cfg, scn, s_tree, obj, g, cos_cone, n_pairs, table_z, t0)
+                    out.append((Rk, pp + dep * zz))
         return out
 
+    def _side_candidates(self, pr: _Prepared, context: GraspContext) -> tuple[np.ndarray, np.ndarray]:
+        """Horizontal and tilted side approaches (parts under overhangs: stems), from the arm's
+        reachable directions, at the seeds and on the axis of an upright thin part."""
+        cfg = self.config
+        dirs = side_directions(reachability(context), cfg, pr.g, pr.ref, pr.tgt.mean(axis=0))
+        R_s, c_s = side_frames(pr.p, pr.n_p, pr.g, dirs, cfg)
+        R_u, c_u = upright_axis_frames(pr.tgt, pr.g, cfg, dirs)
+        return np.concatenate([R_s, R_u]), np.concatenate([c_s, c_u])
+
+    def _raise_above_table(self, pr: _Prepared, R: np.ndarray, centres: np.ndarray) -> np.ndarray:
+        """The centres, those of candidates whose open hand would dip below the table raised by up
+        to ``max_raise_m`` (a copy)."""
+        cfg = self.config
+        centres = centres.copy()
+        if pr.use_table:
+            low = lowest_point_z(R, centres, np.full(len(R), PANDA_HAND.max_width_m), -pr.g) + pr.T_wc[2, 3]
+            deficit = pr.table_z + cfg.table_clearance_m + 1e-4 - low
+            fix = (deficit > 0) & (deficit < cfg.max_raise_m)
+            centres[fix] -= deficit[fix][:, None] * pr.g[None, :]
+        return centres
+
+    def _evaluate(self, pr: _Prepared, R: np.ndarray, centres: np.ndarray):
+        """Stage 1 (closing region, fingers, table, contacts on the target, enclosure) and stage 2
+        (palm, approach sweep) of candidates -> (valid, ev, re-centred centres); ``ev["reason"]``
+        holds a :class:`Reject` code per candidate."""
+        cfg = self.config
+        g = pr.g
+        centres = self._raise_above_table(pr, R, centres)
+        ev = evaluate_candidates(R, centres, pr.scn, pr.scn_is_target, PANDA_HAND, cfg.open_margin_m,
+                                 cfg.min_width_m, tree=pr.s_tree, min_hits=pr.min_hits)
+        valid = ev["valid"] & (ev["width_m"] <= cfg.max_width_m) & (ev["support"] >= cfg.min_support)
+        if cfg.contacts_on_target:
+            on_t = np.zeros(len(valid), bool)
+            has = (ev["i_neg"] >= 0) & (ev["i_pos"] >= 0)
+            on_t[has] = pr.scn_is_target[ev["i_neg"][has]] & pr.scn_is_target[ev["i_pos"][has]]
+            ev["reason"][valid & ~on_t] = Reject.NO_TARGET
+            valid &= on_t
+        fixed = centres + R[:, :, 0] * ev["shift_x"][:, None]
+        if pr.use_table and valid.any():
+            # world z of a camera-frame point p is (-g) . p + T[2, 3]
+            low = lowest_point_z(R, fixed, ev["open_m"], -g) + pr.T_wc[2, 3]
+            valid &= low > pr.table_z + cfg.table_clearance_m
+        ev["enclosure"] = np.ones(len(valid))
+        if valid.any() and pr.encl_tree is not None:
+            k = np.flatnonzero(valid)
+            ev["enclosure"][k] = enclosure_fraction(R[k], fixed[k], ev["open_m"][k], pr.encl_pts, PANDA_HAND,
+                                                    cfg.enclosure_beyond_m, tree=pr.encl_tree)
+            short = valid & (ev["enclosure"] <= cfg.enclosure_floor)
+            valid &= ~short
+            ev["reason"][short] = Reject.SHORT_OF_PART
+        if valid.any():
+            self._palm_and_sweep(pr, R, fixed, ev, valid)
+        return valid, ev, fixed
+
+    def _palm_and_sweep(self, pr: _Prepared, R: np.ndarray, fixed: np.ndarray, ev: dict, valid: np.ndarray
+                        ) -> None:
+        """Stage 2 on the stage-1 survivors (``valid``, updated in place): in batches of
+        ``max_stage2``, best preliminary score first, until ``min_survivors`` pass."""
+        cfg = self.config
+        pre = ev["support"] * 0.02 + np.clip(R[:, :, 2] @ pr.g, 0, 1)
+        cand_idx = np.flatnonzero(valid)
+        cand_idx = cand_idx[np.argsort(-pre[cand_idx], kind="stable")]
+        valid[:] = False
+        survivors = 0
+        for a in range(0, len(cand_idx), cfg.max_stage2):
+            batch = cand_idx[a:a + cfg.max_stage2]
+            hit = palm_and_sweep_collision(R[batch], fixed[batch], ev["open_m"][batch], pr.palm_cloud,
+                                           PANDA_HAND, min_hits=pr.min_hits)
+            valid[batch[~hit]] = True
+            ev["reason"][batch[hit]] = Reject.COLLISION
+            survivors += int((~hit).sum())
+            if survivors >= cfg.min_survivors:
+                break
+
     # ------------------------------------------------------------------
-    def _finish(self, parts, context, cfg, scn, s_tree, obj, g, cos_cone, n_pairs, table_z, t0) -> Grasps:
+    def _finish(self, parts, context: GraspContext, pr: _Prepared, t0: float) -> Grasps:
         """Score, suppress and (with a reachability callback) filter the evaluated candidates."""
+        cfg = self.config
         if not parts:
             return self._empty("no candidate frames", t0)
         R = np.concatenate([q[0] for q in parts])
@@ -715,12 +855,10 @@ class AntipodalGenerator:
         ev = {k: np.concatenate([q[2][k] for q in parts]) for k in parts[0][2]}
         centres_fixed = np.concatenate([q[3] for q in parts])
         source = np.concatenate([q[4] for q in parts])
-        n_cand = len(R)
-        counts = {"candidates": int(n_cand), "antipodal_pairs": int(n_pairs),
+        counts = {"candidates": int(len(R)), "antipodal_pairs": int(pr.n_pairs),
                   "valid": int(valid.sum()),
-                  "rejected": {name: int((ev["reason"] == code).sum()) for code, name in
-                               ((1, "empty_region"), (2, "width"), (3, "no_target"), (4, "collision"),
-                                (5, "short_of_part"))}}
+                  "rejected": {code.name.lower(): int((ev["reason"] == code).sum())
+                               for code in Reject if code is not Reject.OK}}
         if not valid.any():
             g_empty = self._empty("no collision-free antipodal grasp on the target", t0)
             g_empty.info.update(counts)
@@ -729,24 +867,52 @@ class AntipodalGenerator:
         idx = np.flatnonzero(valid)
         R, cen = R[idx], centres_fixed[idx]
         width = ev["width_m"][idx]
-        ineg, ipos = ev["i_neg"][idx], ev["i_pos"][idx]
+        c_neg, c_pos = pr.scn[ev["i_neg"][idx]], pr.scn[ev["i_pos"][idx]]
+        score = self._score(pr, R, cen, width, ev, idx, c_neg, c_pos)
+        z = R[:, :, 2]
+        keep = self._nms(cen, z, score, cfg.nms_dist_m, np.cos(np.deg2rad(cfg.nms_angle_deg)), cfg.max_grasps)
+        R, cen, width, score = R[keep], cen[keep], width[keep], score[keep]
+        contacts = np.stack([c_neg[keep], c_pos[keep]], axis=1)
+        poses = np.zeros((len(keep), 4, 4))
+        poses[:, :3, :3] = R
+        poses[:, :3, 3] = cen - GRIPPER_DEPTH_M * R[:, :, 2]
+        poses[:, 3, 3] = 1.0
+        out = self._reachable_best(Grasps(poses, width, score, contacts, "camera"), context, counts, t0)
+        if len(out) == 0:
+            return out
+        out.info.update(counts)
+        out.info.update({"open_margin_m": cfg.open_margin_m, "generator": self.name,
+                         "from_pairs": int((source[idx][keep] == Source.PAIR).sum()),
+                         "table_z_world": pr.table_z,
+                         "time_ms": 1000 * (time.perf_counter() - t0)})
+        return out
+
+    def _score(self, pr: _Prepared, R: np.ndarray, cen: np.ndarray, width: np.ndarray, ev: dict,
+               idx: np.ndarray, c_neg: np.ndarray, c_pos: np.ndarray) -> np.ndarray:
+        """(N,) score in [0, 1] of the valid candidates ``idx``: friction alignment of the contact
+        normals, width, support, gravity alignment and contact depth (the ``score_*`` weights), the
+        gravity torque about the closing line when the object cloud is known, and the enclosure of a
+        part lying on the table."""
+        cfg, g = self.config, pr.g
         support, cz = ev["support"][idx], ev["contact_z"][idx]
         x = R[:, :, 0]
         z = R[:, :, 2]
-        c_neg, c_pos = scn[ineg], scn[ipos]
         # friction alignment: contact normal vs closing axis (outward normals: n_neg . x < 0)
-        n_neg, _ = estimate_normals(scn, cfg.normal_k, tree=s_tree, query=c_neg)
-        n_pos, _ = estimate_normals(scn, cfg.normal_k, tree=s_tree, query=c_pos)
+        n_neg, _ = estimate_normals(pr.scn, cfg.normal_k, tree=pr.s_tree, query=c_neg)
+        n_pos, _ = estimate_normals(pr.scn, cfg.normal_k, tree=pr.s_tree, query=c_pos)
         al_neg = -np.einsum("ni,ni->n", n_neg, x)
         al_pos = np.einsum("ni,ni->n", n_pos, x)
         # with single views a contact normal is often unobserved / grazing: take |.|
         al = 0.5 * (np.clip(np.abs(al_neg), 0, 1) + np.clip(np.abs(al_pos), 0, 1))
-        s_align = np.clip((al - 0.5) / (cos_cone - 0.5 + 1e-9), 0.0, 1.0)
-        s_width = np.clip((cfg.max_width_m - width) / 0.015, 0, 1) * np.clip((width - cfg.min_width_m) / 0.004, 0, 1)
-        s_support = np.clip(support / 25.0, 0, 1)
+        s_align = np.clip((al - 0.5) / (pr.cos_cone - 0.5 + 1e-9), 0.0, 1.0)
+        s_width = np.clip((cfg.max_width_m - width) / cfg.score_width_ramp_m, 0, 1) * \
+            np.clip((width - cfg.min_width_m) / cfg.score_narrow_ramp_m, 0, 1)
+        s_support = np.clip(support / cfg.score_support_points, 0, 1)
         s_grav = np.clip(z @ g, 0, 1)
-        s_depth = 1.0 - np.clip(np.abs(cz - (-0.005)) / 0.03, 0, 1)
-        score = 0.3 * s_align + 0.1 * s_width + 0.2 * s_support + 0.25 * s_grav + 0.15 * s_depth
+        s_depth = 1.0 - np.clip(np.abs(cz - cfg.score_contact_z_m) / cfg.score_contact_z_range_m, 0, 1)
+        w_align, w_width, w_support, w_grav, w_depth = cfg.score_weights
+        score = w_align * s_align + w_width * s_width + w_support * s_support + w_grav * s_grav + w_depth * s_depth
+        obj = pr.obj
         if obj is not None and len(obj) >= MIN_POINTS:
             # gravity torque about the closing line: horizontal distance of the object's centroid
             # (a centre-of-mass proxy) from the line through the contacts
@@ -755,27 +921,22 @@ class AntipodalGenerator:
             perp = rel - x * np.einsum("ni,ni->n", rel, x)[:, None]
             perp_h = perp - g[None, :] * (perp @ g)[:, None]
             s_torque = 1.0 - np.clip(np.linalg.norm(perp_h, axis=1) / cfg.torque_scale_m, 0, 1)
-            score = 0.85 * score + 0.15 * s_torque
+            score = (1.0 - cfg.score_torque_weight) * score + cfg.score_torque_weight * s_torque
         # fingertips stopping short of the part (on the noisy top of a thin part lying on the table)
         s_encl = np.clip((ev["enclosure"][idx] - cfg.enclosure_floor) / (cfg.enclosure_full - cfg.enclosure_floor),
                          0, 1)
-        score = np.clip(score * s_encl, 0, 1)
+        return np.clip(score * s_encl, 0, 1)
 
-        keep = self._nms(cen, z, score, cfg.nms_dist_m, np.cos(np.deg2rad(cfg.nms_angle_deg)), cfg.max_grasps)
-        R, cen, width, score = R[keep], cen[keep], width[keep], score[keep]
-        contacts = np.stack([c_neg[keep], c_pos[keep]], axis=1)
-        poses = np.zeros((len(keep), 4, 4))
-        poses[:, :3, :3] = R
-        poses[:, :3, 3] = cen - GRIPPER_DEPTH_M * R[:, :, 2]
-        poses[:, 3, 3] = 1.0
-        out = Grasps(poses, width, score, contacts, "camera")
+    def _reachable_best(self, out: Grasps, context: GraspContext, counts: dict, t0: float) -> Grasps:
+        """With a reachability callback: the best ``ik_checks`` by score, unreachable ones dropped.
+        Checked lazily: once ``side_trigger`` of them are known reachable (no further frames are
+        needed), the rest stay unchecked and the selector checks them in its own order
+        (:func:`reachable_first`), so IK runs only on grasps that could be chosen. Updates
+        ``counts`` (``ik_checked``, ``reach_deferred``); an empty result says why."""
+        cfg = self.config
         reach = reachability(context)
         n_checked = n_deferred = 0
         if reach is not None and cfg.ik_checks > 0:
-            # the best ``ik_checks`` by score, unreachable ones dropped. Checked lazily: once
-            # ``side_trigger`` of them are known reachable (no further frames are needed), the
-            # rest stay unchecked and the selector checks them in its own order
-            # (:func:`reachable_first`), so IK runs only on grasps that could be chosen
             top = np.argsort(-out.score, kind="stable")[: cfg.ik_checks]
             keep_k: list[int] = []
             n_ok = 0
@@ -795,11 +956,6 @@ class AntipodalGenerator:
             out = out.index(np.asarray(keep_k))
         counts["ik_checked"] = n_checked
         counts[REACH_DEFERRED] = n_deferred
-        out.info.update(counts)
-        out.info.update({"open_margin_m": cfg.open_margin_m, "generator": self.name,
-                         "from_pairs": int((source[idx][keep] == 0).sum()),
-                         "table_z_world": table_z,
-                         "time_ms": 1000 * (time.perf_counter() - t0)})
         return out
 
     # ------------------------------------------------------------------

@@ -14,6 +14,7 @@ beyond the centre).
 from __future__ import annotations
 
 from dataclasses import dataclass
+from enum import IntEnum
 
 import numpy as np
 from scipy.spatial import cKDTree
@@ -63,6 +64,18 @@ class GripperModel:
 
 
 PANDA_HAND = GripperModel()
+
+
+class Reject(IntEnum):
+    """Why a candidate grasp was rejected (``evaluate_candidates(...)["reason"]``; the antipodal
+    generator adds the last two stages' codes)."""
+
+    OK = 0
+    EMPTY_REGION = 1  #: no scene point between the fingers
+    WIDTH = 2  #: the object between the fingers is too wide or too narrow
+    NO_TARGET = 3  #: too few target points between the fingers, or a contact not on the target
+    COLLISION = 4  #: a finger, the palm or the approach sweep hits scene points
+    SHORT_OF_PART = 5  #: the fingertips stop short of a part lying on the table (enclosure test)
 
 
 def local_pairs(tree: cKDTree, pts: np.ndarray, R: np.ndarray, centres: np.ndarray,
@@ -141,6 +154,34 @@ def local_pairs(tree: cKDTree, pts: np.ndarray, R: np.ndarray, centres: np.ndarr
     return np.concatenate(out_c), np.concatenate(out_i), np.concatenate(out_l)
 
 
+def _first_contacts(C: int, cand: np.ndarray, idx: np.ndarray, x: np.ndarray, z: np.ndarray,
+                    region: np.ndarray) -> tuple[np.ndarray, ...]:
+    """The two first contacts of each of C candidates from its (candidate, point) pairs in the
+    closing region: (xmin, xmax) the extremes along the closing axis, (i_neg, i_pos) their point
+    indices (of points at exactly the same extreme, the highest index; -1 when none) and the mean
+    approach coordinate of the two (0 when none)."""
+    big = 1e3
+    xr = np.where(region, x, big)
+    xmin = np.full(C, big)
+    np.minimum.at(xmin, cand, xr)
+    xr2 = np.where(region, x, -big)
+    xmax = np.full(C, -big)
+    np.maximum.at(xmax, cand, xr2)
+    is_min = region & (x == xmin[cand])
+    is_max = region & (x == xmax[cand])
+    i_neg = -np.ones(C, int)
+    i_pos = -np.ones(C, int)
+    np.maximum.at(i_neg, cand[is_min], idx[is_min])
+    np.maximum.at(i_pos, cand[is_max], idx[is_max])
+    cz_neg = np.zeros(C)
+    cz_pos = np.zeros(C)
+    at_neg = is_min & (idx == i_neg[cand])
+    at_pos = is_max & (idx == i_pos[cand])
+    cz_neg[cand[at_neg]] = z[at_neg]
+    cz_pos[cand[at_pos]] = z[at_pos]
+    return xmin, xmax, i_neg, i_pos, 0.5 * (cz_neg + cz_pos)
+
+
 def evaluate_candidates(R: np.ndarray, centres: np.ndarray, scene_pts: np.ndarray,
                         scene_is_target: np.ndarray, model: GripperModel = PANDA_HAND,
                         open_margin_m: float = 0.01, min_width_m: float = 0.005,
@@ -165,7 +206,7 @@ def evaluate_candidates(R: np.ndarray, centres: np.ndarray, scene_pts: np.ndarra
     ``shift_x`` (metres along x to re-centre), ``support`` (target points in
     the region), ``region`` (scene points in the region), ``i_neg``/``i_pos``
     (indices into scene_pts of the contacts, -1 if none), ``contact_z``
-    (mean z of the two contacts in the fingertip frame), ``reason`` (int code:
+    (mean z of the two contacts in the fingertip frame), ``reason`` (a :class:`Reject` code:
     0 ok, 1 empty region, 2 too wide/narrow, 3 no target support, 4 collision).
     A finger collides when at least ``min_hits`` scene points lie in its box (1: any point; more
     tolerates a few stray points of a real depth camera).
@@ -174,7 +215,7 @@ def evaluate_candidates(R: np.ndarray, centres: np.ndarray, scene_pts: np.ndarra
     out = {
         "valid": np.zeros(C, bool), "width_m": np.zeros(C), "open_m": np.zeros(C), "shift_x": np.zeros(C),
         "support": np.zeros(C, int), "region": np.zeros(C, int), "i_neg": -np.ones(C, int),
-        "i_pos": -np.ones(C, int), "contact_z": np.zeros(C), "reason": np.ones(C, int),
+        "i_pos": -np.ones(C, int), "contact_z": np.zeros(C), "reason": np.full(C, int(Reject.EMPTY_REGION)),
     }
     if C == 0 or len(scene_pts) == 0:
         return out
@@ -197,29 +238,7 @@ def evaluate_candidates(R: np.ndarray, centres: np.ndarray, scene_pts: np.ndarra
     region = (np.abs(y) < fy) & (z > fz0) & (z < fz1) & (np.abs(x) < hw)
     n_region = np.bincount(cand[region], minlength=C)
     has = n_region > 0
-    # extremes along x per candidate, and their point indices
-    big = 1e3
-    xr = np.where(region, x, big)
-    xmin = np.full(C, big)
-    np.minimum.at(xmin, cand, xr)
-    xr2 = np.where(region, x, -big)
-    xmax = np.full(C, -big)
-    np.maximum.at(xmax, cand, xr2)
-    is_min = region & (x == xmin[cand])
-    is_max = region & (x == xmax[cand])
-    # the contact's point index; of points at exactly the same extreme, the highest index
-    i_neg = -np.ones(C, int)
-    i_pos = -np.ones(C, int)
-    np.maximum.at(i_neg, cand[is_min], idx[is_min])
-    np.maximum.at(i_pos, cand[is_max], idx[is_max])
-    cz = np.zeros(C)
-    cz_neg = np.zeros(C)
-    cz_pos = np.zeros(C)
-    at_neg = is_min & (idx == i_neg[cand])
-    at_pos = is_max & (idx == i_pos[cand])
-    cz_neg[cand[at_neg]] = z[at_neg]
-    cz_pos[cand[at_pos]] = z[at_pos]
-    cz = 0.5 * (cz_neg + cz_pos)
+    xmin, xmax, i_neg, i_pos, cz = _first_contacts(C, cand, idx, x, z, region)
     width = np.where(has, xmax - xmin, 0.0)
     mid = np.where(has, 0.5 * (xmin + xmax), 0.0)
     opening = np.minimum(model.max_width_m, width + 2 * open_margin_m)
@@ -230,7 +249,8 @@ def evaluate_candidates(R: np.ndarray, centres: np.ndarray, scene_pts: np.ndarra
             & (ax > ho - clr) & (ax < ho + model.finger_thickness_m + clr))
     collide = np.bincount(cand[fing], minlength=C) >= max(1, int(min_hits))
     sup = np.bincount(cand[region & is_t[idx]], minlength=C)
-    reason = np.where(~has, 1, np.where(~fits, 2, np.where(sup < 1, 3, np.where(collide, 4, 0))))
+    reason = np.where(~has, Reject.EMPTY_REGION, np.where(~fits, Reject.WIDTH, np.where(
+        sup < 1, Reject.NO_TARGET, np.where(collide, Reject.COLLISION, Reject.OK))))
     out.update({"valid": reason == 0, "width_m": width, "open_m": opening, "shift_x": mid, "support": sup,
                 "region": n_region, "i_neg": np.where(has, i_neg, -1), "i_pos": np.where(has, i_pos, -1),
                 "contact_z": cz, "reason": reason})
