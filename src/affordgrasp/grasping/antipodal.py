@@ -518,8 +518,10 @@ class _Prepared:
     cos_cone: float
     ref: np.ndarray = field(default_factory=lambda: np.zeros(3))
     n_pairs: int = 0
+    palm_tree: cKDTree | None = None
 
     def __post_init__(self) -> None:
+        self.palm_tree = cKDTree(self.palm_cloud)  # one tree for every palm / sweep batch
         ref = np.cross(self.g, [1.0, 0.0, 0.0])
         if np.linalg.norm(ref) < 1e-3:
             ref = np.cross(self.g, [0.0, 0.0, 1.0])
@@ -837,7 +839,7 @@ class AntipodalGenerator:
         for a in range(0, len(cand_idx), cfg.max_stage2):
             batch = cand_idx[a:a + cfg.max_stage2]
             hit = palm_and_sweep_collision(R[batch], fixed[batch], ev["open_m"][batch], pr.palm_cloud,
-                                           PANDA_HAND, min_hits=pr.min_hits)
+                                           PANDA_HAND, tree=pr.palm_tree, min_hits=pr.min_hits)
             valid[batch[~hit]] = True
             ev["reason"][batch[hit]] = Reject.COLLISION
             survivors += int((~hit).sum())
