@@ -130,6 +130,7 @@ def _bad_cases(scene_dir):
     }
 
 
+@pytest.mark.slow
 def test_plan_bad_input_gives_4xx_error_json(client, scene_dir):
     for name, (kw, form, word) in _bad_cases(scene_dir).items():
         r = client.post("/v1/plan", files=_files(scene_dir, **kw), data={"instruction": INSTRUCTION, **form})
