@@ -62,3 +62,12 @@ def test_home_pose_out_of_view(world):
     assert robot_px.mean() < 0.03  # only a sliver of the base at the image edge
     h, w = robot_px.shape
     assert not robot_px[:, w // 5:].any()  # never over the workspace part of the image
+
+
+def test_the_robot_and_the_collision_model_use_the_same_hand_length():
+    from affordgrasp.grasping.collision import HAND_TO_CENTRE_M
+    from affordgrasp.sim.robot import URDF_HAND_TO_TIP_M
+    from affordgrasp.types import PANDA_HAND_TO_TIP_M
+
+    assert HAND_TO_CENTRE_M == PANDA_HAND_TO_TIP_M
+    assert abs(URDF_HAND_TO_TIP_M - PANDA_HAND_TO_TIP_M) < 1e-12

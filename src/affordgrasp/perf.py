@@ -130,10 +130,7 @@ def _oracle_inputs(scene, render):
 
     t = scene.target
     reasoner = OracleReasoner(object=t.category, part=t.task_part)
-    ctx = {"instance_mask": render.instance_mask, "part_masks": render.part_masks, "labels": render.labels,
-           "target_instance": t.instance_id}
-    visible = sorted({render.labels[i] for i in np.unique(render.instance_mask) if i in render.labels})
-    return reasoner, ctx, visible
+    return reasoner, render.oracle_context(t.instance_id), render.labels_in_view()
 
 
 def _plan(pipe, scene, render, reachable=None):

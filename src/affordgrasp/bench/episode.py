@@ -95,7 +95,7 @@ def _observe(scene, pipe, record: dict[str, Any]):
     render = scene.render()
     timings["render"] = (time.perf_counter() - t0) * 1e3
     obs = render.observation
-    visible = sorted({render.labels[i] for i in np.unique(render.instance_mask) if i in render.labels})
+    visible = render.labels_in_view()
     if cfg.use_reasoner and cfg.grounder == "learned":
         # labels from the image: what the segmenter found, not what the simulator knows
         record["candidates_simulator"] = visible
@@ -118,8 +118,7 @@ def _oracle_inputs(cfg, target, render) -> tuple[Any, dict[str, Any] | None]:
         reasoner = OracleReasoner(object=target.category, part=target.task_part)
     grounding_context = None
     if cfg.use_reasoner and cfg.grounder == "oracle":
-        grounding_context = {"instance_mask": render.instance_mask, "part_masks": render.part_masks,
-                             "labels": render.labels, "target_instance": target.instance_id}
+        grounding_context = render.oracle_context(target.instance_id)
     return reasoner, grounding_context
 
 

@@ -271,6 +271,7 @@ class _Loop:
         self.entangled: str | None = None
         self.timings: dict[str, float] = {}
         self.out: dict[str, Any] = {"success": False, "failure": None, "stop": None}
+        self.first_render = None  # the render of observation 0, when the caller made it
 
     def t(self, stage: str, t0: float) -> float:
         ms = (time.perf_counter() - t0) * 1e3
@@ -283,13 +284,13 @@ class _Loop:
         rng = None
         if k > 0 and not scene.world.camera.sensor.ideal:  # a new frame, new sensor noise
             rng = np.random.default_rng([int(scene.seed), 1, k])
-        render = scene.render(rng)
+        if k == 0 and self.first_render is not None:
+            render = self.first_render
+        else:
+            render = scene.render(rng)
         self.t("render", t0)
-        visible = sorted({render.labels[i] for i in np.unique(render.instance_mask) if i in render.labels})
-        ctx = None
-        if self.oracle:
-            ctx = {"instance_mask": render.instance_mask, "part_masks": render.part_masks,
-                   "labels": render.labels, "target_instance": scene.target.instance_id}
+        visible = render.labels_in_view()
+        ctx = render.oracle_context(scene.target.instance_id) if self.oracle else None
         return render.observation, visible, ctx
 
     def plan_target(self, obs, visible, ctx):
@@ -506,7 +507,7 @@ class _Loop:
 
 def multi_action_loop(scene, pipe, instruction: str, max_actions: int, *, reasoner=None,
                       oracle_grounding: bool = True, exec_config=None, on_frame=None,
-                      config: MultiConfig | None = None) -> dict[str, Any]:
+                      config: MultiConfig | None = None, first_render=None) -> dict[str, Any]:
     """Run up to ``max_actions`` physical actions on ``scene`` with ``pipe`` for ``instruction``.
 
     ``reasoner``: an override (the oracle reasoner of an episode); ``oracle_grounding``: give the
@@ -516,11 +517,14 @@ def multi_action_loop(scene, pipe, instruction: str, max_actions: int, *, reason
     ``plan``, ``grasp``, ``outcome``, ``success``, ``failure``, ``timings_ms``; removals also
     ``blocker`` and ``place``), ``first_plan`` (the first PlanResult), ``last_target`` (the last
     target grasp and its Outcome), ``timings_ms`` (per stage, summed) and, when it stopped without
-    a removal, ``blocker``.
+    a removal, ``blocker``. ``first_render``: the scene's render before any action, when the caller
+    already has it (it is the first observation; the scene is not rendered twice).
     """
     k = check_max_actions(max_actions)
-    return _Loop(scene, pipe, instruction, k, reasoner, oracle_grounding, exec_config, on_frame,
-                 config or MultiConfig()).run()
+    loop = _Loop(scene, pipe, instruction, k, reasoner, oracle_grounding, exec_config, on_frame,
+                 config or MultiConfig())
+    loop.first_render = first_render
+    return loop.run()
 
 
 # --------------------------------------------------------------------------- the benchmark episode
@@ -593,11 +597,11 @@ def run_multi_episode(spec, max_actions: int) -> dict[str, Any]:
             from ..reasoning.oracle import OracleReasoner
 
             reasoner = OracleReasoner(object=scene.target.category, part=scene.target.task_part)
-        render = scene.render()  # the labels in view of the first frame, as the one-shot record has them
-        record["candidates"] = sorted({render.labels[i] for i in np.unique(render.instance_mask)
-                                       if i in render.labels})
+        render = scene.render()  # the first observation; its labels in view, as the one-shot record has them
+        record["candidates"] = render.labels_in_view()
         out = multi_action_loop(scene, pipe, record["instruction"], max_actions, reasoner=reasoner,
-                                oracle_grounding=cfg.use_reasoner and cfg.grounder == "oracle")
+                                oracle_grounding=cfg.use_reasoner and cfg.grounder == "oracle",
+                                first_render=render)
         return multi_record(record, out, max_actions, method)
     except AffordGraspError as e:
         record.update(failure=Failure.ERROR, error=str(e), max_actions=int(max_actions))

@@ -119,10 +119,9 @@ def _observe_and_plan(d: _Demo) -> int:
     args, scene = d.args, d.scene
     render = scene.render()
     obs = render.observation
-    visible = sorted({render.labels[i] for i in np.unique(render.instance_mask) if i in render.labels})
+    visible = render.labels_in_view()
     print(f"objects in view: {', '.join(visible)}")
-    ctx = {"instance_mask": render.instance_mask, "part_masks": render.part_masks, "labels": render.labels,
-           "target_instance": scene.target.instance_id}
+    ctx = render.oracle_context(scene.target.instance_id)
     T_wc = obs.T_world_camera
     if args.max_actions > 1:
         return _run_multi(args, scene, d.pipe, d.cfg, d.out, d.sensor, d.target_cat, d.t_start)

@@ -17,7 +17,6 @@ import pybullet_data
 from ..types import (
     GRIPPER_DEPTH_M,
     GRIPPER_MAX_WIDTH_M,
-    PANDA_HAND_TO_TIP_M,
     invert_transform,
     pose_to_transform,
     transform_to_pose,
@@ -27,8 +26,11 @@ ARM_JOINTS = (0, 1, 2, 3, 4, 5, 6)
 FINGER_JOINTS = (9, 10)
 HAND_LINK = 8
 GRASPTARGET_LINK = 11
-#: Distance from panda_hand's frame to its grasp target (URDF), metres.
-URDF_HAND_TO_TIP_M = PANDA_HAND_TO_TIP_M
+#: Distance from panda_hand's frame to its grasp target (URDF), metres: PANDA_HAND_TO_TIP_M, written as
+#: the sum it has always been (1.4e-17 m away from 0.105): the physics is chaotic enough that this
+#: last bit changes a multi-action episode, and every measured run used this value (a test keeps
+#: the two within 1e-12 m).
+URDF_HAND_TO_TIP_M = GRIPPER_DEPTH_M + 0.0016
 
 #: Pose of the URDF ``panda_hand`` frame in our gripper frame: hand y = our x
 #: (closing), hand z = our z (approach), and the hand origin shifted so that

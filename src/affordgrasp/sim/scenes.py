@@ -47,6 +47,17 @@ class SceneRender:
     labels: dict[int, str]
     raw: SimRender | None = None
 
+    def labels_in_view(self) -> list[str]:
+        """The categories of the objects with at least one pixel in the frame, sorted (what the
+        simulator tells a reasoner is in view)."""
+        return sorted({self.labels[i] for i in np.unique(self.instance_mask) if i in self.labels})
+
+    def oracle_context(self, target_instance: int) -> dict:
+        """The ``oracle`` grounder's context: the renderer's instance and part masks, the labels and
+        the target's instance id (simulator ground truth)."""
+        return {"instance_mask": self.instance_mask, "part_masks": self.part_masks, "labels": self.labels,
+                "target_instance": int(target_instance)}
+
 
 @dataclass
 class Scene:
