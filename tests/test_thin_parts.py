@@ -1,9 +1,11 @@
 """Thin parts on noisy depth: enclosure of a part lying on the table, the upright-part axis frames,
-side approaches from the reachable directions, and the table height on noisy points (no simulator)."""
+side approaches from the reachable directions, the table height on noisy points and the palm test's
+stray-point count (no simulator)."""
 
 import numpy as np
 import pytest
 
+from affordgrasp.errors import ConfigError
 from affordgrasp.grasping.antipodal import (
     AntipodalConfig,
     AntipodalGenerator,
@@ -127,3 +129,46 @@ def test_table_height_on_noisy_points_within_a_millimetre():
     flat[:, 2] = 0.625
     assert abs(estimate_table_height(_to_cam(np.concatenate([flat, box])), T_WC) - 0.625) < 1e-6
     assert GRIPPER_DEPTH_M > 0  # the gripper convention the probes use
+
+
+def _bar_scene(noise_m: float, extra_world: np.ndarray | None = None) -> GraspContext:
+    rng = np.random.default_rng(1)
+    bar = _bar_points(noise_m=noise_m, seed=2)
+    gx, gy = np.meshgrid(np.linspace(-0.15, 0.15, 100), np.linspace(-0.15, 0.15, 100))
+    table = np.stack([gx.ravel(), gy.ravel(), rng.normal(0.0, noise_m, gx.size)], axis=1)
+    table = table[~((np.abs(table[:, 0]) < 0.062) & (np.abs(table[:, 1]) < 0.01))]
+    scene = np.concatenate([table, bar] + ([] if extra_world is None else [extra_world]))
+    return GraspContext(_to_cam(bar), _to_cam(scene), T_WC)
+
+
+def _palm_strays(g) -> np.ndarray:
+    """World points: 4 isolated points inside the palm box of the best grasp of ``g``, clear of its
+    finger boxes and their approach sweep (local |y| > finger half-width), 1-3 cm apart."""
+    R, c = g.poses[0, :3, :3], g.centers[0]
+    z_mid = 0.5 * sum(PANDA_HAND.palm_z_m)
+    local = np.array([[x, y, z_mid] for x in (-0.005, 0.005) for y in (-0.015, 0.015)])
+    return transform_points(T_WC, c[None] + local @ R.T)
+
+
+@pytest.mark.parametrize("noise_m", [0.0, 0.006])
+def test_palm_ignores_a_few_stray_points_on_noisy_depth_only(noise_m):
+    # on noisy depth a handful of stray points in the palm box (noise spikes) is no collision
+    # (``noisy_palm_min_points``); on exact depth a single point still is
+    gen = AntipodalGenerator()
+    ref = gen.propose(_bar_scene(noise_m))
+    assert len(ref), ref.info
+    strays = _palm_strays(ref)
+    got = gen.propose(_bar_scene(noise_m, strays))
+    strict = AntipodalGenerator(noisy_palm_min_points=0).propose(_bar_scene(noise_m, strays))
+
+    def same_best(a) -> bool:  # within 1 mm and 1e-3 of the rotation: the scene's subsample may move it
+        return len(a) > 0 and np.allclose(a.poses[0], ref.poses[0], atol=1e-3)
+
+    # the strict generator loses the reference's best grasp on both: the points are in its palm
+    assert not same_best(strict)
+    assert same_best(got) == (noise_m > 0)
+
+
+def test_negative_collision_counts_are_refused():
+    with pytest.raises(ConfigError):
+        AntipodalConfig(noisy_palm_min_points=-1)

@@ -107,6 +107,10 @@ class AntipodalConfig:
     noisy_collision_min_points: the same on noisy depth (the table band wider than its least value):
         a depth camera's stray points (noise spikes of the table above its band, mixed pixels) are
         single points, while a real obstacle fills a finger box with many at the scene voxel.
+    noisy_palm_min_points: on noisy depth, the palm and approach-sweep test (stage 2) collides at this
+        many points (at least ``noisy_collision_min_points``): its boxes hold about 30 times the two
+        finger boxes' volume, so they catch proportionally more stray
+        points, while an obstacle the palm would really hit fills several of its ``palm_voxel_m`` cells.
     max_grasps: grasps returned (best first).
     max_stage2: batch size of the palm and approach-sweep check (best preliminary score first).
     min_survivors: batches stop once this many candidates passed every check.
@@ -175,6 +179,7 @@ class AntipodalConfig:
     occlusion_fill_step_m: float = 0.005
     collision_min_points: int = 1
     noisy_collision_min_points: int = 3
+    noisy_palm_min_points: int = 5
     enclosure_part_max_m: float = 0.04
     enclosure_beyond_m: float = 0.02
     enclosure_floor: float = 0.6
@@ -193,6 +198,9 @@ class AntipodalConfig:
                               "and enclosure_part_max_m >= 0")
         if not (self.occlusion_fill_m >= 0 and self.occlusion_fill_step_m > 0):
             raise ConfigError("antipodal: need occlusion_fill_m >= 0 and occlusion_fill_step_m > 0")
+        for name in ("collision_min_points", "noisy_collision_min_points", "noisy_palm_min_points"):
+            if int(getattr(self, name)) < 0:
+                raise ConfigError(f"antipodal: {name} must be a non-negative integer")
         for name in ("num_seeds", "max_grasps", "normal_k", "max_target_points", "max_scene_points"):
             if int(getattr(self, name)) <= 0:
                 raise ConfigError(f"antipodal: {name} must be a positive integer")
@@ -630,6 +638,7 @@ class AntipodalGenerator:
         palm_cloud = voxel_downsample(scn, cfg.palm_voxel_m)
         encl_tree = cKDTree(encl_pts) if encl_pts is not None else None
         min_hits = max(cfg.collision_min_points, cfg.noisy_collision_min_points) if noisy else cfg.collision_min_points
+        palm_hits = max(min_hits, cfg.noisy_palm_min_points) if noisy else min_hits
 
         def evaluate(R: np.ndarray, centres: np.ndarray):
             """Stage 1 (closing region, fingers, table) and stage 2 (palm, approach sweep) -> (valid, ev, centres)."""
@@ -672,7 +681,7 @@ class AntipodalGenerator:
                 for a in range(0, len(cand_idx), cfg.max_stage2):
                     batch = cand_idx[a:a + cfg.max_stage2]
                     hit = palm_and_sweep_collision(R[batch], fixed[batch], ev["open_m"][batch], palm_cloud,
-                                                   PANDA_HAND, min_hits=min_hits)
+                                                   PANDA_HAND, min_hits=palm_hits)
                     valid[batch[~hit]] = True
                     ev["reason"][batch[hit]] = 4
                     survivors += int((~hit).sum())
