@@ -111,6 +111,10 @@ class AntipodalConfig:
     noisy_collision_min_points: the same on noisy depth (the table band wider than its least value):
         a depth camera's stray points (noise spikes of the table above its band, mixed pixels) are
         single points, while a real obstacle fills a finger box with many at the scene voxel.
+    noisy_palm_min_points: on noisy depth, the palm and approach-sweep test (stage 2) collides at this
+        many points (at least ``noisy_collision_min_points``): its boxes hold about 30 times the two
+        finger boxes' volume, so they catch proportionally more stray
+        points, while an obstacle the palm would really hit fills several of its ``palm_voxel_m`` cells.
     max_grasps: grasps returned (best first).
     max_stage2: batch size of the palm and approach-sweep check (best preliminary score first).
     min_survivors: batches stop once this many candidates passed every check.
@@ -190,6 +194,7 @@ class AntipodalConfig:
     occlusion_fill_step_m: float = 0.005
     collision_min_points: int = 1
     noisy_collision_min_points: int = 3
+    noisy_palm_min_points: int = 5
     enclosure_part_max_m: float = 0.04
     enclosure_beyond_m: float = 0.02
     enclosure_floor: float = 0.6
@@ -215,6 +220,9 @@ class AntipodalConfig:
                               "and enclosure_part_max_m >= 0")
         if not (self.occlusion_fill_m >= 0 and self.occlusion_fill_step_m > 0):
             raise ConfigError("antipodal: need occlusion_fill_m >= 0 and occlusion_fill_step_m > 0")
+        for name in ("collision_min_points", "noisy_collision_min_points", "noisy_palm_min_points"):
+            if int(getattr(self, name)) < 0:
+                raise ConfigError(f"antipodal: {name} must be a non-negative integer")
         for name in ("num_seeds", "max_grasps", "normal_k", "max_target_points", "max_scene_points"):
             if int(getattr(self, name)) <= 0:
                 raise ConfigError(f"antipodal: {name} must be a positive integer")
@@ -512,7 +520,8 @@ class _Prepared:
     table_z: float | None
     use_table: bool
     noisy: bool
-    min_hits: int
+    min_hits: int  # scene points that make a finger box collide
+    palm_hits: int  # ... the palm and approach-sweep boxes
     encl_pts: np.ndarray | None
     encl_tree: cKDTree | None
     cos_cone: float
@@ -655,11 +664,13 @@ class AntipodalGenerator:
         T_wc = None if context.T_world_camera is None else np.asarray(context.T_world_camera, dtype=float)
         noisy = table.noisy
         min_hits = max(cfg.collision_min_points, cfg.noisy_collision_min_points) if noisy else cfg.collision_min_points
+        palm_hits = max(min_hits, cfg.noisy_palm_min_points) if noisy else min_hits
         return _Prepared(
             tgt=tgt, t_normals=t_normals, p=tgt[seeds], n_p=t_normals[seeds], scn=scn,
             scn_is_target=scn_is_target, s_tree=s_tree, palm_cloud=voxel_downsample(scn, cfg.palm_voxel_m),
             obj=obj, g=g, T_wc=T_wc, table_z=table.table_z,
             use_table=table.table_z is not None and T_wc is not None, noisy=noisy, min_hits=min_hits,
+            palm_hits=palm_hits,
             encl_pts=table.encl_pts, encl_tree=cKDTree(table.encl_pts) if table.encl_pts is not None else None,
             cos_cone=float(np.cos(np.arctan(cfg.friction_mu))))
 
@@ -839,7 +850,7 @@ class AntipodalGenerator:
         for a in range(0, len(cand_idx), cfg.max_stage2):
             batch = cand_idx[a:a + cfg.max_stage2]
             hit = palm_and_sweep_collision(R[batch], fixed[batch], ev["open_m"][batch], pr.palm_cloud,
-                                           PANDA_HAND, tree=pr.palm_tree, min_hits=pr.min_hits)
+                                           PANDA_HAND, tree=pr.palm_tree, min_hits=pr.palm_hits)
             valid[batch[~hit]] = True
             ev["reason"][batch[hit]] = Reject.COLLISION
             survivors += int((~hit).sum())
