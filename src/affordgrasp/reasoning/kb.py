@@ -137,6 +137,11 @@ def words_of(text: str) -> list[str]:
     return _WORD.findall(str(text).lower().replace("_", " ").replace("-", " "))
 
 
+def singular_forms(t: str) -> list[str]:
+    """Candidate singular forms of a normalised label ("knives" -> "knife", "boxes" -> "box")."""
+    return _singulars(t)
+
+
 def _singulars(t: str) -> list[str]:
     out = []
     if t.endswith("ves"):

@@ -31,7 +31,16 @@ import numpy as np
 
 from ..errors import InputError, ReasonerError
 from ..types import Affordance
-from .kb import Category, KnowledgeBase, ObjectKind, load_knowledge_base, load_part_knowledge, normalise_label, words_of
+from .kb import (
+    Category,
+    KnowledgeBase,
+    ObjectKind,
+    load_knowledge_base,
+    load_part_knowledge,
+    normalise_label,
+    singular_forms,
+    words_of,
+)
 
 _GRASP_CUES = frozenset({"by", "holding", "hold", "grab", "grasp", "grip", "gripping", "at", "from", "using", "via"})
 _CUE_WINDOW = 4  # words between a grasp cue and the part name ("by its metal shaft")
@@ -139,7 +148,8 @@ class KnowledgeReasoner:
     def __init__(self, model_path: str | None = None, kb_path: str | None = None, device: str = "cpu",
                  mention_bonus: float = 0.3, label_threshold: float = 0.75,
                  part_knowledge_path: str | None = None, kind_threshold: float = 0.3, head_weight: float = 0.5,
-                 use_weight: float = 1.0):
+                 use_weight: float = 0.5, name_k: int = 1,
+                 use_margin: float = 2.0):
         if not 0.0 <= float(mention_bonus) <= 2.0:
             raise InputError(f"mention_bonus must be in [0, 2], got {mention_bonus}")
         if not 0.0 < float(label_threshold) <= 1.0:
@@ -152,6 +162,12 @@ class KnowledgeReasoner:
         if not 0.0 <= float(use_weight) <= 2.0:
             raise InputError(f"use_weight must be in [0, 2], got {use_weight}")
         self.use_weight = float(use_weight)
+        if int(name_k) < 1:
+            raise InputError(f"name_k must be at least 1, got {name_k}")
+        self.name_k = int(name_k)
+        if not 0.0 <= float(use_margin) <= 2.0:
+            raise InputError(f"use_margin must be in [0, 2], got {use_margin}")
+        self.use_margin = float(use_margin)
         self.model_path = model_path
         self.device = device
         self.mention_bonus = float(mention_bonus)
@@ -220,15 +236,26 @@ class KnowledgeReasoner:
         """The known category of a free-text label (names/aliases first, then the embedding of
         the label against the category names above ``label_threshold``), None when unknown."""
         cat = self.kb.canonical(label)
-        if cat is not None:
-            return cat
         t = normalise_label(label)
+        if cat is not None:
+            return None if self._generic_head(cat, t) else cat
         if not t:
             return None
         self._ensure_kb_embeddings()
         sims = self._name_emb @ self._text_embeddings([t])[0]
         i = int(np.argmax(sims))
         return self._name_owner[i] if float(sims[i]) >= self.label_threshold else None
+
+    def _generic_head(self, cat: str, t: str) -> bool:
+        """True when the normalised label ``t`` reaches the distractor category ``cat`` (a generic
+        shape: box, can, ball, block) only through its head noun: a compound such as "watering can"
+        or "tool box" names a particular object, which the part knowledge knows better than the
+        generic category ("tin can", "cardboard box" are aliases and stay)."""
+        c = self.kb.categories[cat]
+        if not c.distractor or " " not in t:
+            return False
+        names = set(c.names())
+        return t not in names and not any(f in names for f in singular_forms(t))
 
     def kind_of(self, label: str, q: np.ndarray | None = None) -> KindMatch | None:
         """The kind of object of a label outside the knowledge base. Each kind scores the cosine
@@ -243,21 +270,34 @@ class KnowledgeReasoner:
         self._ensure_kb_embeddings()
         sims = self._kind_emb @ self._text_embeddings([t])[0]
         head = _head_noun(t)
-        if head != t and self.head_weight > 0:  # a compound is a kind of its head: a kitchen timer is a timer
+        generic = self.kb.canonical(t)
+        if generic is not None and not self._generic_head(generic, t):
+            generic = None
+        # a compound is a kind of its head (a kitchen timer is a timer), except a generic head: a
+        # watering can is no tin can, so neither the head nor that category's names decide
+        if head != t and self.head_weight > 0 and generic is None:
             head_sims = self._kind_emb @ self._text_embeddings([head])[0]
             sims = (1.0 - self.head_weight) * sims + self.head_weight * head_sims
-        best: tuple[float, int, float] | None = None  # (score, row, use similarity)
+        by_name: list[tuple[float, int, ObjectKind]] = []  # (name score, best row, kind)
         for name, kind in self.kinds.items():
-            rows = [i for i, r in enumerate(self._kind_rows) if r[0] == name]
-            if not rows:
+            rows = [i for i, r in enumerate(self._kind_rows)
+                    if r[0] == name and (generic is None or r[2] != generic)]
+            if rows:
+                rows.sort(key=lambda r: (-float(sims[r]), r))
+                by_name.append((float(np.mean(sims[rows[:self.name_k]])), rows[0], kind))
+        if not by_name:
+            return None
+        top = max(n for n, _, _ in by_name)
+        best: tuple[float, int, float] | None = None  # (score, row, use similarity)
+        for name_score, row, kind in by_name:
+            if name_score < top - self.use_margin:  # the instruction only chooses among close names
                 continue
-            i = max(rows, key=lambda r: (float(sims[r]), -r))
             use = 0.0
             if q is not None and self.use_weight > 0 and kind.frames:
                 use = float(np.max(self._text_embeddings([f.replace("{name}", t) for f in kind.frames]) @ q))
-            score = float(sims[i]) + self.use_weight * use
+            score = name_score + self.use_weight * use
             if best is None or score > best[0]:
-                best = (score, i, use)
+                best = (score, row, use)
         if best is None or float(sims[best[1]]) < self.kind_threshold:
             return None
         kind, name, cat = self._kind_rows[best[1]]
