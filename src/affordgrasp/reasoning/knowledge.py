@@ -265,9 +265,11 @@ class KnowledgeReasoner:
         with the label ("fix something with a power drill"). The best kind wins when its name
         similarity reaches ``kind_threshold``; otherwise None."""
         t = normalise_label(label)
-        if not t or not self._kind_rows:
+        if not t:
             return None
-        self._ensure_kb_embeddings()
+        self._ensure_kb_embeddings()  # before looking at the rows: they are built with the embeddings
+        if not self._kind_rows:
+            return None
         sims = self._kind_emb @ self._text_embeddings([t])[0]
         head = _head_noun(t)
         generic = self.kb.canonical(t)
