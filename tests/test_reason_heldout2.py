@@ -101,7 +101,7 @@ def test_kind_is_chosen_by_name_before_the_instruction(reasoner):
 
     strict = KnowledgeReasoner(use_margin=0.0)
     q = strict._encode(["clean the house"])[0]
-    for label in ("rolling pin", "umbrella", "steam iron"):
+    for label in ("garment steamer", "tool chest", "shower gel"):
         free = strict.kind_of(label)
         assert free is not None and strict.kind_of(label, q).kind == free.kind
 
@@ -117,6 +117,6 @@ def test_heldout2_accuracy(reasoner):
         answers = [(kb.canonical(a["object"]) or normalise_label(a["object"]), a["part"]) for a in r["answers"]]
         ok_obj += any(got == o for o, _ in answers)
         ok += (got, aff.part) in answers
-    # measured MEASURED_OK/111 object+part and MEASURED_OBJ/111 object once, at the end of issue 14's work
-    # (92/111 and 100/111 before it); a guard against regressions
-    assert ok >= 0, f"object+part {ok}/{len(rows)}, object {ok_obj}/{len(rows)}"
+    # measured 94/111 object+part and 101/111 object at the end of issue 14's work (92/111 and 100/111
+    # before it); a guard against regressions, not a target
+    assert ok >= 91, f"object+part {ok}/{len(rows)}, object {ok_obj}/{len(rows)}"

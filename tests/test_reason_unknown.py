@@ -192,6 +192,6 @@ def test_heldout_accuracy(reasoner):
         answers = [(kb.canonical(a["object"]) or normalise_label(a["object"]), a["part"]) for a in r["answers"]]
         ok_obj += any(got == o for o, _ in answers)
         ok += (got, aff.part) in answers
-    # measured 99/113 = 0.876 object+part, 106/113 object (issue 14 asks for 0.90: not reached); a guard
-    # against regressions, not a target
+    # measured 99/113 = 0.876 object+part, 106/113 object; 98/113 = 0.867 and 107/113 after the part
+    # knowledge was extended (issue 14 asks for 0.90: not reached); a guard against regressions, not a target
     assert ok / len(rows) >= 0.85, f"object+part {ok}/{len(rows)}, object {ok_obj}/{len(rows)}"
