@@ -17,7 +17,9 @@ closest to ("nail gun" -> hand tool; "hammer" -> hand tool). It is scored by the
 similarity of the instruction to the label and to the kind's use frames ("fix
 something with a power drill"), and gets the kind's part to hold ("handle"); the
 reasoning names the example or category and the kind it relied on. Below
-``kind_threshold`` no kind applies and the part is "body".
+``kind_threshold`` no kind applies and the part is "body". A compound label whose head
+names a generic shape category of the knowledge base ("watering can", "tool box": can, box)
+names an object of its own and is treated as unknown; aliases ("tin can") stay the category.
 """
 
 from __future__ import annotations
@@ -141,6 +143,10 @@ class KnowledgeReasoner:
             of "kitchen timer"); the whole label has the rest.
         use_weight: weight in [0, 2] of the instruction's similarity to a kind's use frames when
             choosing the kind of an unknown label (0: by its name alone).
+        name_k: a kind's name score is the mean similarity of the label to its ``name_k`` closest
+            example or category names (1: the closest alone).
+        use_margin: only the kinds whose name score is within ``use_margin`` of the best compete on
+            the instruction's use frames (0: the closest names decide; 2: every kind competes).
     """
 
     name = "knowledge"
