@@ -81,6 +81,7 @@ def reasoner():
     return registry.create("reasoner", "knowledge")
 
 
+@pytest.mark.slow
 def test_compound_with_a_generic_head_is_an_object_of_its_own(reasoner):
     kb = load_knowledge_base()
     assert kb.canonical("tool box") == "box" and kb.categories["box"].distractor
@@ -94,6 +95,7 @@ def test_compound_with_a_generic_head_is_an_object_of_its_own(reasoner):
     assert (aff.object, aff.part) == ("tool box", "handle"), aff.reasoning
 
 
+@pytest.mark.slow
 def test_kind_is_chosen_by_name_before_the_instruction(reasoner):
     """With use_margin 0 only the kinds of the closest name compete: the instruction cannot pull a
     label into a kind whose names are far from it."""
