@@ -110,15 +110,10 @@ def test_kind_is_chosen_by_name_before_the_instruction(reasoner):
 
 @pytest.mark.slow
 def test_heldout2_accuracy(reasoner):
-    kb = load_knowledge_base()
+    from test_reason_unknown import accuracy
+
     rows = _rows()
-    ok = ok_obj = 0
-    for r in rows:
-        aff = reasoner.reason(r["instruction"], candidates=r["objects"])
-        got = kb.canonical(aff.object) or normalise_label(aff.object)
-        answers = [(kb.canonical(a["object"]) or normalise_label(a["object"]), a["part"]) for a in r["answers"]]
-        ok_obj += any(got == o for o, _ in answers)
-        ok += (got, aff.part) in answers
+    ok, ok_obj = accuracy(reasoner, rows)
     # measured 94/111 object+part and 101/111 object at the end of issue 14's work (92/111 and 100/111
     # before it); a guard against regressions, not a target
     assert ok >= 91, f"object+part {ok}/{len(rows)}, object {ok_obj}/{len(rows)}"

@@ -181,10 +181,9 @@ def test_development_lines(reasoner):
     assert all(a.object == o for a, (_, _, o, _) in zip(mixed, DEV_MIXED)), misses
 
 
-@pytest.mark.slow
-def test_heldout_accuracy(reasoner):
+def accuracy(reasoner, rows) -> tuple[int, int]:
+    """(object+part correct, object correct) of ``reasoner`` over instruction rows with answers."""
     kb = load_knowledge_base()
-    rows = load_instructions(instructions_path(heldout=True))
     ok = ok_obj = 0
     for r in rows:
         aff = reasoner.reason(r["instruction"], candidates=r["objects"])
@@ -192,6 +191,13 @@ def test_heldout_accuracy(reasoner):
         answers = [(kb.canonical(a["object"]) or normalise_label(a["object"]), a["part"]) for a in r["answers"]]
         ok_obj += any(got == o for o, _ in answers)
         ok += (got, aff.part) in answers
+    return ok, ok_obj
+
+
+@pytest.mark.slow
+def test_heldout_accuracy(reasoner):
+    rows = load_instructions(instructions_path(heldout=True))
+    ok, ok_obj = accuracy(reasoner, rows)
     # measured 99/113 = 0.876 object+part, 106/113 object; 98/113 = 0.867 and 107/113 after the part
     # knowledge was extended (issue 14 asks for 0.90: not reached); a guard against regressions, not a target
     assert ok / len(rows) >= 0.85, f"object+part {ok}/{len(rows)}, object {ok_obj}/{len(rows)}"
