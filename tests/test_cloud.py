@@ -164,3 +164,24 @@ def test_window_extreme_matches_scipy_nearest_filters(size):
         z[rng.random(shape) < 0.2] = 0.0
         assert np.array_equal(window_extreme(z, size, np.minimum), minimum_filter(z, size=size, mode="nearest"))
         assert np.array_equal(window_extreme(z, size, np.maximum), maximum_filter(z, size=size, mode="nearest"))
+
+
+def test_neighbour_agreement_matches_an_eight_neighbour_loop():
+    from affordgrasp.cloud import _neighbour_agreement
+
+    rng = np.random.default_rng(5)
+    for shape in [(1, 1), (1, 6), (6, 1), (3, 4), (37, 52)]:
+        z = (0.5 + 0.02 * rng.random(shape)).astype(np.float32)
+        z[rng.random(shape) < 0.2] = 0.0
+        pad = np.pad(z, 1)
+        h, w = shape
+        want_valid = np.zeros(shape, int)
+        want_agree = np.zeros(shape, int)
+        for dy in (-1, 0, 1):
+            for dx in (-1, 0, 1):
+                if dx or dy:
+                    nb = pad[1 + dy:1 + dy + h, 1 + dx:1 + dx + w]
+                    want_valid += nb > 0
+                    want_agree += (nb > 0) & (np.abs(nb - z) < 0.012)
+        n_valid, n_agree = _neighbour_agreement(z, 0.012)
+        assert np.array_equal(n_valid, want_valid) and np.array_equal(n_agree, want_agree)

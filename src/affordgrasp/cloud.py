@@ -238,6 +238,31 @@ def cleaning_applies(depth_m: np.ndarray, config: DepthCleaning | None = None) -
     return bool((1.0 - valid.mean()) > cfg.auto_hole_fraction)
 
 
+def _neighbour_agreement(zs: np.ndarray, tol_m: float) -> tuple[np.ndarray, np.ndarray]:
+    """(valid neighbours, neighbours within ``tol_m``) of every pixel of a depth image with holes
+    as 0, over its 8-neighbourhood (int8 counts; outside the image counts as a hole). A pair of
+    pixels agrees both ways (|a - b| = |b - a| exactly), so each of the four directions is
+    compared once and read for the pixel on either side."""
+    h, w = zs.shape
+    pad = np.pad(zs, 1, mode="constant")
+    pos = pad > 0
+    n_valid = np.zeros(zs.shape, np.int8)
+    n_agree = np.zeros(zs.shape, np.int8)
+    H2, W2 = h + 2, w + 2
+    for dy, dx in ((0, 1), (1, -1), (1, 0), (1, 1)):
+        ax0 = max(0, -dx)
+        a = pad[0:H2 - dy, ax0:W2 - max(0, dx)]
+        b = pad[dy:H2, ax0 + dx:W2 - max(0, dx) + dx]
+        close = np.abs(b - a) < tol_m  # pixel a and its neighbour a + d agree
+        for sgn in (1, -1):  # the neighbour at +d (close read at the pixel) and at -d (read at p - d)
+            ry, rx = 1 + sgn * dy, 1 + sgn * dx
+            cy, cx = (1, 1 - ax0) if sgn == 1 else (1 - dy, 1 - dx - ax0)
+            nv = pos[ry:ry + h, rx:rx + w]
+            n_valid += nv
+            n_agree += close[cy:cy + h, cx:cx + w] & nv
+    return n_valid, n_agree
+
+
 def clean_depth(depth_m: np.ndarray, config: DepthCleaning | None = None,
                 noise_sigma_m: float | None = None, keep: np.ndarray | None = None,
                 roi: tuple[int, int, int, int] | None = None) -> tuple[np.ndarray, np.ndarray]:
@@ -274,23 +299,7 @@ def clean_depth(depth_m: np.ndarray, config: DepthCleaning | None = None,
     jump = (bg - fg) > jump_m
     between = jump & (zs - fg > tol_m) & (bg - zs > tol_m)
     # flying pixels: valid neighbours (8-neighbourhood) exist but at most one agrees within flying_m
-    h, w = zs.shape
-    pad = np.pad(zs, 1, mode="constant")
-    n_valid = np.zeros(zs.shape, np.int8)
-    n_agree = np.zeros(zs.shape, np.int8)
-    diff = np.empty(zs.shape, np.float32)
-    agree = np.empty(zs.shape, bool)
-    for dy in (-1, 0, 1):
-        for dx in (-1, 0, 1):
-            if dx or dy:
-                nb = pad[1 + dy:1 + dy + h, 1 + dx:1 + dx + w]
-                nv = nb > 0
-                n_valid += nv
-                np.subtract(nb, zs, out=diff)
-                np.abs(diff, out=diff)
-                np.less(diff, flying_m, out=agree)
-                agree &= nv
-                n_agree += agree
+    n_valid, n_agree = _neighbour_agreement(zs, flying_m)
     flying = (n_valid >= 3) & (n_agree <= 1)
     drop_s = valid_s & (between | flying)
     if keep is not None:
