@@ -188,9 +188,9 @@ def parse_settings(items: list[str] | None) -> dict[str, dict[str, Any]]:
     return out
 
 
-def _coerce(stage: str, opt: Option, value: Any) -> Any:
+def _coerce(stage: str, opt: Option, value: Any, label: str = "--set") -> Any:
     d = opt.default
-    where = f"--set {stage}.{opt.name}"
+    where = f"{label} {stage}.{opt.name}"
     if isinstance(d, bool):
         if not isinstance(value, bool):
             raise InputError(f"{where}: expected true or false, got {value!r}")
@@ -212,25 +212,27 @@ def _coerce(stage: str, opt: Option, value: Any) -> Any:
     return value
 
 
-def check_settings(settings: dict[str, dict[str, Any]], backends: dict[str, str | None]) -> dict[str, dict[str, Any]]:
+def check_settings(settings: dict[str, dict[str, Any]], backends: dict[str, str | None],
+                   label: str = "--set") -> dict[str, dict[str, Any]]:
     """The settings with every key checked against the chosen backend's options (a one-line error
-    naming the choices otherwise) and every value converted to its default's type."""
+    naming the choices otherwise, starting with ``label``: the flag or field they came from) and
+    every value converted to its default's type."""
     out: dict[str, dict[str, Any]] = {}
     for stage, opts in settings.items():
         if stage not in STAGES:
-            raise InputError(f"--set {stage}.*: unknown stage {stage!r}; choose one of: {', '.join(STAGES)}")
+            raise InputError(f"{label} {stage}.*: unknown stage {stage!r}; choose one of: {', '.join(STAGES)}")
         name = backends.get(stage) if stage != "pipeline" else "pipeline"
         if not name or name == "none":
-            raise InputError(f"--set {stage}.*: this run uses no {stage} backend")
+            raise InputError(f"{label} {stage}.*: this run uses no {stage} backend")
         try:
             known = backend_options(stage, name)
         except ConfigError as e:
             raise InputError(str(e)) from None
         for key, value in opts.items():
             if key not in known:
-                raise InputError(f"--set {stage}.{key}: {stage} backend {name!r} has no option {key!r}; it has: "
+                raise InputError(f"{label} {stage}.{key}: {stage} backend {name!r} has no option {key!r}; it has: "
                                  f"{', '.join(known) or 'none'} (see `affordgrasp backends`)")
-            out.setdefault(stage, {})[key] = _coerce(stage, known[key], value)
+            out.setdefault(stage, {})[key] = _coerce(stage, known[key], value, label)
     return out
 
 

@@ -463,9 +463,9 @@ def _check_options(form: _PlanForm, grounder: str) -> str:
     selector = form.selector or METHODS.get(form.method, {}).get("selector")
     backends = {"reasoner": form.reasoner, "grounder": grounder, "grasp": form.grasp, "selector": selector}
     try:
-        checked = check_settings({str(k): dict(v) for k, v in doc.items()}, backends)
+        checked = check_settings({str(k): dict(v) for k, v in doc.items()}, backends, label="options:")
     except AffordGraspError as e:
-        raise _Reject(400, _one_line(e).replace("--set ", "options: "), "options") from None
+        raise _Reject(400, _one_line(e), "options") from None
     return json.dumps(checked, sort_keys=True)
 
 

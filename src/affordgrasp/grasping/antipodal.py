@@ -525,9 +525,9 @@ class _Prepared:
     encl_pts: np.ndarray | None
     encl_tree: cKDTree | None
     cos_cone: float
-    ref: np.ndarray = field(default_factory=lambda: np.zeros(3))
-    n_pairs: int = 0
-    palm_tree: cKDTree | None = None
+    ref: np.ndarray = field(init=False)  # derived from g
+    palm_tree: cKDTree = field(init=False)  # derived from palm_cloud
+    n_pairs: int = 0  # set by _pair_frames
 
     def __post_init__(self) -> None:
         self.palm_tree = cKDTree(self.palm_cloud)  # one tree for every palm / sweep batch
