@@ -245,3 +245,33 @@ def test_local_pairs_matches_a_brute_force_per_candidate_search():
         cand, idx, loc = local_pairs(tree, pts, R, centres, probe_z, radius, y_max, z_lo, z_hi, cell_m=cell)
         got = {(int(c), int(i), tuple(v)) for c, i, v in zip(cand, idx, loc)}
         assert got == want
+
+
+def test_rescue_finds_a_narrow_reachable_gap_the_coarse_sources_miss():
+    """A robot that can reach the box only from one narrow low side direction (between the probe
+    directions, below their elevation): without the rescue no grasp, with it one from that gap."""
+    sc = _box_scene(extents=(0.03, 0.03, 0.08))
+    ctx = _ctx(sc, sc.instance_mask == 1)
+    R_wc = sc.observation.T_world_camera[:3, :3]
+    g = R_wc.T @ np.array([0.0, 0.0, -1.0])
+    ref = np.cross(g, [1.0, 0.0, 0.0])
+    ref /= np.linalg.norm(ref)
+    a = np.deg2rad(7.5)  # halfway between two of the 24 probe directions, 2.5 deg from a rescue one
+    gap = np.cos(a) * ref + np.sin(a) * np.cross(g, ref)
+    gap_w = R_wc @ gap
+
+    def reach(T):
+        z = R_wc @ np.asarray(T)[:3, 2]
+        elev = np.degrees(np.arcsin(np.clip(-z[2], -1, 1)))
+        h = z[:2] / max(np.linalg.norm(z[:2]), 1e-9)
+        return bool(elev < 25.0 and h @ gap_w[:2] / np.linalg.norm(gap_w[:2]) > np.cos(np.deg2rad(5.0)))
+
+    ctx.extra["reachable"] = reach
+    assert len(AntipodalGenerator().propose(ctx)) == 0
+    ctx2 = _ctx(sc, sc.instance_mask == 1)
+    ctx2.extra["reachable"] = reach
+    got = AntipodalGenerator(rescue_azimuths=36).propose(ctx2)
+    assert len(got) > 0 and got.info.get("rescued") and got.info["rescue_checked"] > 0
+    assert all(reach(T) for T in got.poses)
+    with pytest.raises(ConfigError):
+        AntipodalGenerator(rescue_azimuths=-1)

@@ -54,6 +54,13 @@ METHODS: dict[str, dict[str, Any]] = {
 }
 assert tuple(METHODS) == PROTOCOL_METHODS, "the presets are the protocol's methods, in its order"
 
+#: Generator options a method adds when it runs that generator (options the user sets win): ours
+#: rescues a part left with no reachable grasp by fine side approaches checked for reachability
+#: before the suppression (:class:`affordgrasp.grasping.antipodal.AntipodalConfig` ``rescue_*``).
+METHOD_GRASP_OPTIONS: dict[str, dict[str, dict[str, Any]]] = {
+    "ours": {"antipodal": {"rescue_azimuths": 36}},
+}
+
 
 @dataclass
 class PipelineConfig:
@@ -119,6 +126,9 @@ class PipelineConfig:
             raise ConfigError(f"unknown method {method!r}; choose one of: {', '.join(METHODS)}")
         kw = dict(METHODS[method])
         kw.update({k: v for k, v in overrides.items() if v is not None})
+        preset = METHOD_GRASP_OPTIONS.get(method, {}).get(kw.get("grasp", cls.grasp))
+        if preset:
+            kw["grasp_options"] = {**preset, **(kw.get("grasp_options") or {})}
         return cls(**kw)
 
     def backends(self) -> dict[str, str]:

@@ -32,7 +32,7 @@ Pipeline (all vectorised numpy / scipy):
 from __future__ import annotations
 
 import time
-from dataclasses import dataclass, field, fields
+from dataclasses import dataclass, field, fields, replace
 from enum import IntEnum
 
 import numpy as np
@@ -81,6 +81,13 @@ class AntipodalConfig:
         ``side_azimuths`` all round). side_probe_elevation_deg: the probes' downward tilt (degrees).
     side_trigger: part-axis frames, then side approaches, are tried only when fewer grasps than this
         survive the sources before them.
+    rescue_azimuths: with a reachability callback, when every source left no reachable grasp: side
+        approaches from this many horizontal directions all round at each of
+        ``rescue_elevations_deg`` (degrees, downward tilts), and every collision-free one checked for
+        reachability (best score first, at most ``rescue_ik_checks``) *before* the non-maximum
+        suppression, so that the suppression cannot keep an unreachable grasp over a reachable
+        neighbour (a stem boxed in by neighbours leaves gaps only a fine sampling finds, at
+        elevations the single probe elevation misses). 0 = no rescue (the default; ``ours`` turns it on).
     axis_samples: part-axis frames (for parts seen from one side, such as a handle lying on the
         table): stations along the part's long axis (principal axis of its points in the
         horizontal plane), fingers closing across it, centred on the part's cross-section.
@@ -169,6 +176,9 @@ class AntipodalConfig:
     side_probe_azimuths: int = 24
     side_probe_elevation_deg: float = 30.0
     side_trigger: int = 8
+    rescue_azimuths: int = 0
+    rescue_elevations_deg: tuple = (5.0, 12.0, 18.0, 24.0, 30.0, 38.0, 45.0, 55.0)
+    rescue_ik_checks: int = 150
     normal_k: int = 12
     min_support: int = 3
     contacts_on_target: bool = True
@@ -223,6 +233,8 @@ class AntipodalConfig:
         for name in ("collision_min_points", "noisy_collision_min_points", "noisy_palm_min_points"):
             if int(getattr(self, name)) < 0:
                 raise ConfigError(f"antipodal: {name} must be a non-negative integer")
+        if int(self.rescue_azimuths) < 0 or int(self.rescue_ik_checks) <= 0:
+            raise ConfigError("antipodal: need rescue_azimuths >= 0 and rescue_ik_checks > 0")
         for name in ("num_seeds", "max_grasps", "normal_k", "max_target_points", "max_scene_points"):
             if int(getattr(self, name)) <= 0:
                 raise ConfigError(f"antipodal: {name} must be a positive integer")
@@ -480,6 +492,7 @@ class Source(IntEnum):
     REGION = 1  #: a closing-region frame at a seed
     SIDE = 2  #: a side approach (seeds and an upright part's axis)
     AXIS = 3  #: across the long axis of a part lying on the table
+    RESCUE = 4  #: fine side approaches all round, reachability checked first (``rescue_azimuths``)
 
 
 @dataclass
@@ -598,6 +611,31 @@ class AntipodalGenerator:
             if len(R2):
                 parts.append((R2, *self._evaluate(pr, R2, c2), np.full(len(R2), int(Source.SIDE))))
                 out = self._finish(parts, context, pr, t0)
+        if len(out) == 0 and cfg.rescue_azimuths > 0 and reachability(context) is not None:
+            out = self._rescue(parts, context, pr, t0, out)
+        return out
+
+    def _rescue(self, parts: list, context: GraspContext, pr: _Prepared, t0: float, failed: Grasps) -> Grasps:
+        """The last source (see ``rescue_azimuths``): fine side approaches all round, reachability
+        checked before the suppression. Returns its grasps, or ``failed`` (the earlier empty result,
+        its reason kept) when it finds none either."""
+        cfg = self.config
+        rcfg = replace(cfg, side_elevations_deg=tuple(cfg.rescue_elevations_deg),
+                       min_survivors=max(cfg.min_survivors, cfg.rescue_ik_checks))
+        ang = 2 * np.pi * np.arange(cfg.rescue_azimuths) / cfg.rescue_azimuths
+        ref2 = np.cross(pr.g, pr.ref)
+        dirs = np.cos(ang)[:, None] * pr.ref[None, :] + np.sin(ang)[:, None] * ref2[None, :]
+        R_s, c_s = side_frames(pr.p, pr.n_p, pr.g, dirs, rcfg)
+        R_u, c_u = upright_axis_frames(pr.tgt, pr.g, rcfg, dirs)
+        R4, c4 = np.concatenate([R_s, R_u]), np.concatenate([c_s, c_u])
+        if not len(R4):
+            return failed
+        parts = [*parts, (R4, *self._evaluate(pr, R4, c4, rcfg), np.full(len(R4), int(Source.RESCUE)))]
+        out = self._finish(parts, context, pr, t0, prefilter=cfg.rescue_ik_checks)
+        if len(out) == 0:
+            failed.info["rescue"] = out.info.get("reason", "")
+            return failed
+        out.info["rescued"] = True
         return out
 
     def _inputs(self, context: GraspContext) -> tuple[np.ndarray, np.ndarray, np.ndarray | None] | str:
@@ -804,11 +842,11 @@ class AntipodalGenerator:
             centres[fix] -= deficit[fix][:, None] * pr.g[None, :]
         return centres
 
-    def _evaluate(self, pr: _Prepared, R: np.ndarray, centres: np.ndarray):
+    def _evaluate(self, pr: _Prepared, R: np.ndarray, centres: np.ndarray, cfg: AntipodalConfig | None = None):
         """Stage 1 (closing region, fingers, table, contacts on the target, enclosure) and stage 2
         (palm, approach sweep) of candidates -> (valid, ev, re-centred centres); ``ev["reason"]``
-        holds a :class:`Reject` code per candidate."""
-        cfg = self.config
+        holds a :class:`Reject` code per candidate. ``cfg``: instead of the generator's own."""
+        cfg = cfg or self.config
         g = pr.g
         centres = self._raise_above_table(pr, R, centres)
         ev = evaluate_candidates(R, centres, pr.scn, pr.scn_is_target, PANDA_HAND, cfg.open_margin_m,
@@ -834,14 +872,13 @@ class AntipodalGenerator:
             valid &= ~short
             ev["reason"][short] = Reject.SHORT_OF_PART
         if valid.any():
-            self._palm_and_sweep(pr, R, fixed, ev, valid)
+            self._palm_and_sweep(pr, R, fixed, ev, valid, cfg)
         return valid, ev, fixed
 
-    def _palm_and_sweep(self, pr: _Prepared, R: np.ndarray, fixed: np.ndarray, ev: dict, valid: np.ndarray
-                        ) -> None:
+    def _palm_and_sweep(self, pr: _Prepared, R: np.ndarray, fixed: np.ndarray, ev: dict, valid: np.ndarray,
+                        cfg: AntipodalConfig) -> None:
         """Stage 2 on the stage-1 survivors (``valid``, updated in place): in batches of
         ``max_stage2``, best preliminary score first, until ``min_survivors`` pass."""
-        cfg = self.config
         pre = ev["support"] * 0.02 + np.clip(R[:, :, 2] @ pr.g, 0, 1)
         cand_idx = np.flatnonzero(valid)
         cand_idx = cand_idx[np.argsort(-pre[cand_idx], kind="stable")]
@@ -858,8 +895,10 @@ class AntipodalGenerator:
                 break
 
     # ------------------------------------------------------------------
-    def _finish(self, parts, context: GraspContext, pr: _Prepared, t0: float) -> Grasps:
-        """Score, suppress and (with a reachability callback) filter the evaluated candidates."""
+    def _finish(self, parts, context: GraspContext, pr: _Prepared, t0: float, prefilter: int = 0) -> Grasps:
+        """Score, suppress and (with a reachability callback) filter the evaluated candidates.
+        ``prefilter`` > 0: the best that many valid ones are checked for reachability before the
+        suppression, and only the reachable ones go on."""
         cfg = self.config
         if not parts:
             return self._empty("no candidate frames", t0)
@@ -882,6 +921,15 @@ class AntipodalGenerator:
         width = ev["width_m"][idx]
         c_neg, c_pos = pr.scn[ev["i_neg"][idx]], pr.scn[ev["i_pos"][idx]]
         score = self._score(pr, R, cen, width, ev, idx, c_neg, c_pos)
+        if prefilter > 0:
+            ok = self._reachable_subset(R, cen, score, context, prefilter)
+            counts["rescue_checked"] = int(min(prefilter, len(score)))
+            if not len(ok):
+                g_empty = self._empty(f"no reachable grasp among the best {counts['rescue_checked']} "
+                                      "collision-free ones", t0)
+                g_empty.info.update(counts)
+                return g_empty
+            idx, R, cen, width, score, c_neg, c_pos = (a[ok] for a in (idx, R, cen, width, score, c_neg, c_pos))
         z = R[:, :, 2]
         keep = self._nms(cen, z, score, cfg.nms_dist_m, np.cos(np.deg2rad(cfg.nms_angle_deg)), cfg.max_grasps)
         R, cen, width, score = R[keep], cen[keep], width[keep], score[keep]
@@ -939,6 +987,27 @@ class AntipodalGenerator:
         s_encl = np.clip((ev["enclosure"][idx] - cfg.enclosure_floor) / (cfg.enclosure_full - cfg.enclosure_floor),
                          0, 1)
         return np.clip(score * s_encl, 0, 1)
+
+    @staticmethod
+    def _reachable_subset(R: np.ndarray, cen: np.ndarray, score: np.ndarray, context: GraspContext,
+                          budget: int) -> np.ndarray:
+        """Indices of the reachable ones among ``budget`` candidates, checked in an order that spreads
+        over the approach directions: the best of each direction first (best score first), then the
+        rest by score (the arm reaches a direction or not, whatever the score)."""
+        reach = reachability(context)
+        by_score = np.argsort(-score, kind="stable")
+        _, first = np.unique(np.round(R[by_score, :, 2], 2), axis=0, return_index=True)
+        lead = by_score[np.sort(first)]
+        rest = np.setdiff1d(by_score, lead, assume_unique=True)
+        order = np.concatenate([lead, rest[np.argsort(-score[rest], kind="stable")]])[:budget]
+        pose = np.eye(4)
+        ok = []
+        for k in order:
+            pose[:3, :3] = R[k]
+            pose[:3, 3] = cen[k] - GRIPPER_DEPTH_M * R[k][:, 2]
+            if reach(pose.copy()):
+                ok.append(int(k))
+        return np.asarray(ok, dtype=int)
 
     def _reachable_best(self, out: Grasps, context: GraspContext, counts: dict, t0: float) -> Grasps:
         """With a reachability callback: the best ``ik_checks`` by score, unreachable ones dropped.
