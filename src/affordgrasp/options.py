@@ -1,11 +1,13 @@
 """Backend options: what every backend (and the pipeline itself) accepts, with its default and its
 meaning, and the ``--set STAGE.KEY=VALUE`` settings of the command line.
 
-A backend's options are its constructor's keyword parameters, or the fields of its ``config_class``
-(a dataclass, e.g. :class:`affordgrasp.grasping.antipodal.AntipodalConfig`) when it declares one.
-Their meaning is read from the docstrings (``name: text`` lines, or the sentence that names
-``name``); the pipeline's own options are the fields of :class:`affordgrasp.pipeline.PipelineConfig`
-with their ``#:`` comments. ``affordgrasp backends`` prints them all.
+A backend's options are the fields of its ``config_class`` (a dataclass next to the backend, e.g.
+:class:`affordgrasp.grasping.selection.PartContactSelectorConfig`); their meaning is the ``#:``
+comment above each field, or for a config documented in its docstring
+(:class:`affordgrasp.grasping.antipodal.AntipodalConfig`) the ``name: text`` line or the sentence
+that names ``name``. The pipeline's own options are the fields of
+:class:`affordgrasp.pipeline.PipelineConfig` with their ``#:`` comments. ``affordgrasp backends``
+prints them all; :func:`options_epilog` gives the short form for ``--help``.
 """
 
 from __future__ import annotations
@@ -147,26 +149,16 @@ def _field_comments(cls) -> dict[str, str]:
 
 
 def backend_options(kind: str, name: str) -> dict[str, Option]:
-    """The options of backend ``name`` of stage ``kind`` (``pipeline``: the pipeline's own)."""
+    """The options of backend ``name`` of stage ``kind`` (``pipeline``: the pipeline's own): the fields
+    of its ``config_class``."""
     if kind == "pipeline":
         from .pipeline import PipelineConfig
 
         return _dataclass_options(PipelineConfig, _NOT_PIPELINE_OPTIONS, _field_comments(PipelineConfig))
     from . import registry
 
-    cls = registry.resolve(kind, name)
-    cfg_cls = getattr(cls, "config_class", None)
-    if cfg_cls is not None and dataclasses.is_dataclass(cfg_cls):
-        return _dataclass_options(cfg_cls)
-    out = {}
-    sig = inspect.signature(cls.__init__)
-    for p in list(sig.parameters.values())[1:]:
-        if p.kind in (p.VAR_POSITIONAL, p.VAR_KEYWORD):
-            continue
-        required = p.default is inspect.Parameter.empty
-        out[p.name] = Option(p.name, None if required else p.default,
-                             _doc_for(p.name, cls.__doc__, cls.__init__.__doc__), required=required)
-    return out
+    cfg_cls = registry.config_class(kind, name)
+    return _dataclass_options(cfg_cls, comments=_field_comments(cfg_cls))
 
 
 def parse_settings(items: list[str] | None) -> dict[str, dict[str, Any]]:

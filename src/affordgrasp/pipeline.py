@@ -38,6 +38,8 @@ from .protocol import METHODS as PROTOCOL_METHODS
 from .types import GRIPPER_DEPTH_M, Affordance, Grasps, Grounding, Observation, transform_points
 
 CLOUD_SOURCES = ("part", "object", "scene")
+#: The stages whose backend is chosen by name (each with its ``<stage>_options``).
+STAGES = ("reasoner", "grounder", "grasp", "selector")
 
 #: The benchmark's methods (docs/PROTOCOL.md section 5) as pipeline presets.
 METHODS: dict[str, dict[str, Any]] = {
@@ -120,6 +122,34 @@ class PipelineConfig:
         kw = dict(METHODS[method])
         kw.update({k: v for k, v in overrides.items() if v is not None})
         return cls(**kw)
+
+    def stage_config(self, stage: str):
+        """The typed options of a stage's backend (``stage``: reasoner, grounder, grasp or selector):
+        its ``config_class`` instance built from ``<stage>_options`` (one-line ConfigError when an
+        option is unknown, missing or bad)."""
+        if stage not in STAGES:
+            raise ConfigError(f"unknown stage {stage!r}; choose one of: {', '.join(STAGES)}")
+        try:
+            return registry.make_config(stage, getattr(self, stage), getattr(self, f"{stage}_options"))
+        except (ConfigError, InputError) as e:
+            raise ConfigError(f"{stage}_options: {e}") from None
+
+    def validate(self) -> None:
+        """Every stage's options checked against its backend's ``config_class`` (a one-line
+        ConfigError otherwise): the keys of all four stages, and the values of the stages this
+        configuration runs (reasoner and grounder only with ``use_reasoner``), unless an option
+        without a default is left to the caller (the ``oracle`` reasoner's object and part, given
+        per episode)."""
+        used = self.backends()
+        for stage in STAGES:
+            name, options = getattr(self, stage), getattr(self, f"{stage}_options")
+            if not isinstance(options, dict):
+                raise ConfigError(f"{stage}_options: must be a dict of {stage} backend {name!r} options, "
+                                  f"got {type(options).__name__}")
+            cfg_cls = registry.config_class(stage, name)
+            registry.check_keys(cfg_cls, f"{stage}_options: {stage} backend {name!r}", options)
+            if used[stage] != "none" and all(k in options for k in registry.required_options(cfg_cls)):
+                self.stage_config(stage)
 
     def backends(self) -> dict[str, str]:
         return {"reasoner": self.reasoner if self.use_reasoner else "none",
@@ -334,6 +364,7 @@ class Pipeline:
 
     def __init__(self, config: PipelineConfig | None = None):
         self.config = config or PipelineConfig()
+        self.config.validate()  # a bad option fails here, before any stage runs
         self._backends: dict[str, Any] = {}
         self._cleaning = DepthCleaning(**self.config.depth_cleaning)
 

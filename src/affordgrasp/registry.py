@@ -2,11 +2,16 @@
 
 Each stage kind maps a backend name to "module:attribute" so that optional
 extras are only imported when that backend is asked for. A backend's
-attribute is a class whose constructor takes keyword configuration.
+attribute is a class that declares its options as ``config_class``, a dataclass
+defined next to it (each field documented by a ``#:`` comment, or in the
+class's docstring); its constructor takes either those options as keywords or
+``config=<config_class instance>`` and keeps the instance as ``self.config``.
+A config dataclass imports no optional extra.
 """
 
 from __future__ import annotations
 
+import dataclasses
 import importlib
 from typing import Any
 
@@ -53,10 +58,81 @@ def resolve(kind: str, name: str):
     return getattr(mod, attr)
 
 
-def create(kind: str, name: str, **config: Any):
-    """Instantiate backend ``name`` of stage ``kind`` with keyword config."""
+def config_class(kind: str, name: str) -> type:
+    """The ``config_class`` dataclass of backend ``name`` of stage ``kind``."""
     cls = resolve(kind, name)
+    cfg_cls = getattr(cls, "config_class", None)
+    if cfg_cls is None or not dataclasses.is_dataclass(cfg_cls):
+        raise ConfigError(f"{kind} backend {name!r} declares no config_class")
+    return cfg_cls
+
+
+def _label(cls: type) -> str:
+    """``"grasp backend 'antipodal'"`` for a registered backend class (its own name otherwise)."""
+    where = f"{cls.__module__}:{cls.__qualname__}"
+    for kind, table in BACKENDS.items():
+        for name, target in table.items():
+            if target == where:
+                return f"{kind} backend {name!r}"
+    return f"backend {getattr(cls, 'name', cls.__name__)!r}"
+
+
+def required_options(cfg_cls: type) -> list[str]:
+    """The fields of a config dataclass that have no default."""
+    return [f.name for f in dataclasses.fields(cfg_cls)
+            if f.default is dataclasses.MISSING and f.default_factory is dataclasses.MISSING]
+
+
+def check_keys(cfg_cls: type, label: str, options: dict[str, Any]) -> None:
+    """ConfigError (one line: ``label``, the bad keys, the valid ones) unless every key of
+    ``options`` is a field of ``cfg_cls``."""
+    known = [f.name for f in dataclasses.fields(cfg_cls)]
+    unknown = [k for k in options if k not in known]
+    if unknown:
+        raise ConfigError(f"{label}: bad configuration: no option {', '.join(repr(k) for k in unknown)}; "
+                          f"valid options: {', '.join(known) or 'none'}")
+
+
+def build_config(cfg_cls: type, label: str, options: dict[str, Any]):
+    """``cfg_cls(**options)`` with one-line ConfigErrors for unknown keys and missing required ones
+    (the dataclass's own checks raise as they do)."""
+    check_keys(cfg_cls, label, options)
+    missing = [n for n in required_options(cfg_cls) if n not in options]
+    if missing:
+        raise ConfigError(f"{label}: bad configuration: missing required option(s) {', '.join(missing)}")
     try:
-        return cls(**config)
+        return cfg_cls(**options)
+    except TypeError as e:
+        raise ConfigError(f"{label}: bad configuration ({e})") from None
+
+
+def make_config(kind: str, name: str, options: dict[str, Any] | None = None):
+    """The ``config_class`` instance of backend ``name`` of stage ``kind`` built from ``options``."""
+    return build_config(config_class(kind, name), f"{kind} backend {name!r}", dict(options or {}))
+
+
+def configure(backend: Any, config: Any, options: dict[str, Any]):
+    """For a backend's constructor: its ``config_class`` instance, given as ``config`` or built from
+    the keyword ``options`` (not both)."""
+    cls = type(backend)
+    cfg_cls = cls.config_class
+    label = _label(cls)
+    if config is None:
+        return build_config(cfg_cls, label, options)
+    if options:
+        raise ConfigError(f"{label}: give config= or keyword options, not both (got {', '.join(sorted(options))})")
+    if not isinstance(config, cfg_cls):
+        raise ConfigError(f"{label}: config must be a {cfg_cls.__name__}, got {type(config).__name__}")
+    return config
+
+
+def create(kind: str, name: str, **options: Any):
+    """Instantiate backend ``name`` of stage ``kind``: its config built from the keyword options
+    (one-line ConfigError naming the backend, the bad key and the valid ones), then the backend
+    from that config."""
+    cls = resolve(kind, name)
+    config = make_config(kind, name, options)
+    try:
+        return cls(config=config)
     except TypeError as e:
         raise ConfigError(f"{kind} backend {name!r}: bad configuration ({e})") from None

@@ -32,13 +32,14 @@ Pipeline (all vectorised numpy / scipy):
 from __future__ import annotations
 
 import time
-from dataclasses import dataclass, field, fields
+from dataclasses import dataclass, field
 from enum import IntEnum
 
 import numpy as np
 from scipy.spatial import cKDTree
 
 from ..errors import ConfigError, InputError
+from ..registry import configure
 from ..types import GRIPPER_DEPTH_M, GRIPPER_MAX_WIDTH_M, Grasps
 from .base import REACH_DEFERRED, GraspContext, reachability
 from .collision import (
@@ -539,7 +540,8 @@ class _Prepared:
 
 class AntipodalGenerator:
 
-    """Antipodal grasp generator; ``AntipodalGenerator(**AntipodalConfig fields)``.
+    """Antipodal grasp generator; ``AntipodalGenerator(**AntipodalConfig fields)`` or
+    ``AntipodalGenerator(config=AntipodalConfig(...))``.
 
     ``propose(context)`` returns :class:`Grasps` in the camera frame (gripper
     convention of :mod:`affordgrasp.types`), best first, ``width_m`` the
@@ -551,12 +553,8 @@ class AntipodalGenerator:
     name = "antipodal"
     config_class = AntipodalConfig  # its options (see affordgrasp.options)
 
-    def __init__(self, **config) -> None:
-        known = {f.name for f in fields(AntipodalConfig)}
-        unknown = sorted(set(config) - known)
-        if unknown:
-            raise ConfigError(f"antipodal: unknown option(s) {', '.join(unknown)}; known: {', '.join(sorted(known))}")
-        self.config = AntipodalConfig(**config)
+    def __init__(self, config: AntipodalConfig | None = None, **options) -> None:
+        self.config = configure(self, config, options)
 
     @property
     def scene_margin_m(self) -> float:

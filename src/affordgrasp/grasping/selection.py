@@ -19,10 +19,14 @@ empty when it is.
 
 from __future__ import annotations
 
+from dataclasses import dataclass
+from typing import Any
+
 import numpy as np
 from scipy.spatial import cKDTree
 
 from ..errors import InputError
+from ..registry import configure
 from ..types import Grasps, Grounding, Observation
 from .base import REACH_DEFERRED, GraspContext, reachability, reachable_first
 from .collision import PANDA_HAND
@@ -82,10 +86,19 @@ def _part_cloud_or_early(grasps: Grasps, grounding: Grounding | None, observatio
     return pts, None
 
 
+@dataclass(frozen=True)
+class TopScoreSelectorConfig:
+    """Options of :class:`TopScoreSelector`: it has none."""
+
+
 class TopScoreSelector:
     """Highest generator score first."""
 
     name = "top_score"
+    config_class = TopScoreSelectorConfig
+
+    def __init__(self, config: TopScoreSelectorConfig | None = None, **options: Any) -> None:
+        self.config = configure(self, config, options)
 
     def select(self, grasps: Grasps, grounding: Grounding | None, observation: Observation,
                context: GraspContext) -> Grasps:
@@ -96,17 +109,25 @@ class TopScoreSelector:
         return _finish(grasps, order, self.name)
 
 
-class PaperSelector:
-    """AffordGrasp: argmax of score / distance(grasp centre, part-mask centroid).
+@dataclass(frozen=True)
+class PaperSelectorConfig:
+    """Options of :class:`PaperSelector`."""
 
-    min_distance_m: floor on the distance (metres) so that a grasp right at
-    the centroid does not divide by zero.
-    """
+    #: floor on the distance to the part centroid (metres), so that a grasp right at the centroid
+    #: does not divide by zero
+    min_distance_m: float = 1e-3
+
+
+class PaperSelector:
+    """AffordGrasp: argmax of score / distance(grasp centre, part-mask centroid), the distance
+    floored at ``min_distance_m`` (see :class:`PaperSelectorConfig`)."""
 
     name = "paper"
+    config_class = PaperSelectorConfig
 
-    def __init__(self, min_distance_m: float = 1e-3) -> None:
-        self.min_distance_m = float(min_distance_m)
+    def __init__(self, config: PaperSelectorConfig | None = None, **options: Any) -> None:
+        self.config = cfg = configure(self, config, options)
+        self.min_distance_m = float(cfg.min_distance_m)
 
     def select(self, grasps: Grasps, grounding: Grounding | None, observation: Observation,
                context: GraspContext) -> Grasps:
@@ -122,21 +143,32 @@ class PaperSelector:
                        part_centroid_cam=centroid.tolist())
 
 
+@dataclass(frozen=True)
+class GridSelectorConfig:
+    """Options of :class:`GridSelector`."""
+
+    #: the grid over the object box has cells x cells cells (3: ThinkGrasp's); at least 1
+    cells: int = 3
+
+    def __post_init__(self) -> None:
+        if int(self.cells) < 1:
+            raise InputError("grid selector: cells must be >= 1")
+
+
 class GridSelector:
     """ThinkGrasp-style 3x3 grid over the object box.
 
     The cell with the most part-mask pixels is the goal; grasps are ranked by
-    the pixel distance of their projected fingertip centre to that cell's centre.
-
-    cells: the grid has cells x cells cells (3: ThinkGrasp's).
+    the pixel distance of their projected fingertip centre to that cell's centre
+    (options: :class:`GridSelectorConfig`).
     """
 
     name = "grid"
+    config_class = GridSelectorConfig
 
-    def __init__(self, cells: int = 3) -> None:
-        if int(cells) < 1:
-            raise InputError("grid selector: cells must be >= 1")
-        self.cells = int(cells)
+    def __init__(self, config: GridSelectorConfig | None = None, **options: Any) -> None:
+        self.config = cfg = configure(self, config, options)
+        self.cells = int(cfg.cells)
 
     def goal_pixel(self, grounding: Grounding) -> np.ndarray:
         """(u, v) centre of the grid cell holding most part pixels."""
@@ -173,6 +205,30 @@ class GridSelector:
         return _finish(grasps, order, self.name, goal_pixel=goal.tolist())
 
 
+@dataclass(frozen=True)
+class PartContactSelectorConfig:
+    """Options of :class:`PartContactSelector` (metres)."""
+
+    #: a finger contact counts as on the part within this distance of a part point (metres)
+    contact_tol_m: float = 0.006
+    #: the distance to the part centroid is floored at this (metres), so that grasps within it of the
+    #: centre compete on quality
+    min_distance_m: float = 0.01
+    #: grasps whose fingertip centre is closer than this to the object's other parts are down-weighted
+    #: (metres)
+    min_clearance_m: float = 0.015
+    #: the factor the blended score of those crowded grasps is multiplied by (0..1)
+    crowded_factor: float = 0.3
+    #: object points farther than this from the part are the object's other parts (metres)
+    other_part_gap_m: float = 0.005
+    #: at most this many grasps are tried for reachability, best first (count)
+    max_reach_checks: int = 12
+    #: the volume a finger pad sweeps as it closes reaches this far inside the grasp width (metres)
+    pad_inset_m: float = 0.004
+    #: the swept pad volume is this much wider than the finger across (metres)
+    pad_margin_m: float = 0.004
+
+
 class PartContactSelector:
     """Ours: only grasps whose both finger contacts lie on the part's 3D points and whose
     finger pads, as they close, sweep through no point of the object's other parts, ranked by
@@ -182,32 +238,22 @@ class PartContactSelector:
     (object points farther than ``other_part_gap_m`` from the part, when
     ``context.object_points_cam`` is given) down-weighted by ``crowded_factor``;
     then the first reachable one (``context.reachable(T_camera_grasp) ->
-    bool``, at most ``max_reach_checks`` tries) goes first.
-
-    contact_tol_m: a contact counts as on the part within this distance of a part point (metres).
-    min_distance_m: the distance to the part centroid is floored at this (metres).
-    min_clearance_m: grasps whose fingertip centre is closer than this to the object's other parts
-        are down-weighted (metres).
-    crowded_factor: the factor those grasps' blended score is multiplied by.
-    other_part_gap_m: object points farther than this from the part are the object's other parts (metres).
-    max_reach_checks: at most this many grasps are tried for reachability, best first.
-    pad_inset_m / pad_margin_m: the volume a finger pad sweeps as it closes reaches this far inside
-        the grasp width, and is this much wider than the finger across (metres).
+    bool``, at most ``max_reach_checks`` tries) goes first. Options: :class:`PartContactSelectorConfig`.
     """
 
     name = "ours"
+    config_class = PartContactSelectorConfig
 
-    def __init__(self, contact_tol_m: float = 0.006, min_distance_m: float = 0.01,
-                 min_clearance_m: float = 0.015, crowded_factor: float = 0.3, other_part_gap_m: float = 0.005,
-                 max_reach_checks: int = 12, pad_inset_m: float = 0.004, pad_margin_m: float = 0.004) -> None:
-        self.contact_tol_m = float(contact_tol_m)
-        self.min_distance_m = float(min_distance_m)
-        self.min_clearance_m = float(min_clearance_m)
-        self.crowded_factor = float(crowded_factor)
-        self.other_part_gap_m = float(other_part_gap_m)
-        self.max_reach_checks = int(max_reach_checks)
-        self.pad_inset_m = float(pad_inset_m)
-        self.pad_margin_m = float(pad_margin_m)
+    def __init__(self, config: PartContactSelectorConfig | None = None, **options: Any) -> None:
+        self.config = cfg = configure(self, config, options)
+        self.contact_tol_m = float(cfg.contact_tol_m)
+        self.min_distance_m = float(cfg.min_distance_m)
+        self.min_clearance_m = float(cfg.min_clearance_m)
+        self.crowded_factor = float(cfg.crowded_factor)
+        self.other_part_gap_m = float(cfg.other_part_gap_m)
+        self.max_reach_checks = int(cfg.max_reach_checks)
+        self.pad_inset_m = float(cfg.pad_inset_m)
+        self.pad_margin_m = float(cfg.pad_margin_m)
 
     def rank(self, grasps: Grasps, part_pts: np.ndarray, T_world_camera: np.ndarray | None,
              object_pts: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:

@@ -20,12 +20,14 @@ unless ``allow_download=True``.
 from __future__ import annotations
 
 from collections.abc import Sequence
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
 from ..errors import ConfigError, GroundingError, InputError, require
+from ..registry import configure
 from ..types import Affordance, Grounding, Observation
 
 DETECTORS = ("grounding_dino", "owlv2")
@@ -83,31 +85,59 @@ def _fraction_inside(box: np.ndarray, outer: np.ndarray) -> float:
     return float(iw * ih / area)
 
 
-class TransformersGrounder:
-    """Two-step open-vocabulary grounding (detector + SAM).
+@dataclass(frozen=True)
+class TransformersGrounderConfig:
+    """Options of :class:`TransformersGrounder` (thresholds are scores in [0, 1])."""
 
-    Args:
-        detector: ``"grounding_dino"`` or ``"owlv2"``.
-        detector_model: local directory or hub id of the detector weights, or
-            an already-built ``GroundingDinoForObjectDetection`` /
-            ``Owlv2ForObjectDetection`` (then ``detector_processor`` is
-            required). Default: the detector's standard hub id.
-        detector_processor: processor object or directory (default: the
-            detector_model's directory / hub id).
-        sam_model: local directory or hub id of SAM, or a ``SamModel``
-            (default ``facebook/sam-vit-base``).
-        sam_processor: ``SamProcessor`` object or directory.
-        box_threshold: minimum detector box score in [0, 1].
-        text_threshold: Grounding DINO token score threshold in [0, 1]
-            (unused by OWLv2).
-        part_inside_fraction: fraction of a part box's area that must lie in
-            the object box for the box to count as the part, in (0, 1].
-        object_query: text query template for step 1 (``{object}``).
-        part_query: text query template for step 2 (``{part}``, ``{object}``);
-            it should name the object.
-        device: torch device ("cpu", "cuda", "cuda:1", ...).
-        allow_download: fetch missing weights from the Hugging Face hub
-            (off by default: only local directories and the local cache).
+    #: the open-vocabulary detector: "grounding_dino" or "owlv2"
+    detector: str = "grounding_dino"
+    #: local directory or hub id of the detector weights, or an already-built
+    #: ``GroundingDinoForObjectDetection`` / ``Owlv2ForObjectDetection`` (then ``detector_processor`` is
+    #: required); default None: the detector's standard hub id
+    detector_model: Any = None
+    #: the detector's processor object or directory (default None: the detector_model's directory / hub id)
+    detector_processor: Any = None
+    #: local directory or hub id of SAM, or a ``SamModel`` (default None: ``facebook/sam-vit-base``)
+    sam_model: Any = None
+    #: ``SamProcessor`` object or directory (default None: the sam_model's)
+    sam_processor: Any = None
+    #: least detector box score kept, in [0, 1]
+    box_threshold: float = 0.25
+    #: Grounding DINO's token score threshold, in [0, 1] (unused by OWLv2)
+    text_threshold: float = 0.25
+    #: fraction of a part box's area that must lie in the object box for the box to count as the part,
+    #: in (0, 1]
+    part_inside_fraction: float = 0.9
+    #: text query template of step 1, the object (must contain ``{object}``)
+    object_query: str = "a {object}"
+    #: text query template of step 2, the part (must contain ``{part}`` and ``{object}``)
+    part_query: str = "{part} of a {object}"
+    #: torch device ("cpu", "cuda", "cuda:1", ...)
+    device: str = "cpu"
+    #: fetch missing weights from the Hugging Face hub (off by default: only local directories and
+    #: the local cache)
+    allow_download: bool = False
+
+    def __post_init__(self) -> None:
+        detector = str(self.detector).lower().replace("-", "_")
+        if detector not in DETECTORS:
+            raise ConfigError(f"transformers grounder: detector must be one of {', '.join(DETECTORS)}, "
+                              f"got {detector!r}")
+        for fname, v in (("box_threshold", self.box_threshold), ("text_threshold", self.text_threshold)):
+            if not isinstance(v, (int, float)) or not 0.0 <= float(v) <= 1.0:
+                raise ConfigError(f"transformers grounder: {fname} must be in [0, 1], got {v!r}")
+        frac = self.part_inside_fraction
+        if not isinstance(frac, (int, float)) or not 0.0 < frac <= 1.0:
+            raise ConfigError(f"transformers grounder: part_inside_fraction must be in (0, 1], got {frac!r}")
+        if "{object}" not in self.object_query:
+            raise ConfigError("transformers grounder: object_query must contain '{object}'")
+        if "{part}" not in self.part_query or "{object}" not in self.part_query:
+            raise ConfigError("transformers grounder: part_query must contain '{part}' and '{object}'")
+
+
+class TransformersGrounder:
+    """Two-step open-vocabulary grounding (detector + SAM). Options:
+    :class:`TransformersGrounderConfig` (as keywords, or ``config=``).
 
     Scores in [0, 1]: ``object_box``, ``part_box`` (0 when the part was not
     found and the object box stood in), ``object_mask``, ``part_mask`` (SAM's
@@ -115,39 +145,23 @@ class TransformersGrounder:
     """
 
     name = "transformers"
+    config_class = TransformersGrounderConfig
 
-    def __init__(self, detector: str = "grounding_dino", detector_model: Any = None,
-                 detector_processor: Any = None, sam_model: Any = None, sam_processor: Any = None,
-                 box_threshold: float = 0.25, text_threshold: float = 0.25,
-                 part_inside_fraction: float = 0.9, object_query: str = "a {object}",
-                 part_query: str = "{part} of a {object}", device: str = "cpu",
-                 allow_download: bool = False) -> None:
-        detector = str(detector).lower().replace("-", "_")
-        if detector not in DETECTORS:
-            raise ConfigError(f"transformers grounder: detector must be one of {', '.join(DETECTORS)}, "
-                              f"got {detector!r}")
-        for fname, v in (("box_threshold", box_threshold), ("text_threshold", text_threshold)):
-            if not isinstance(v, (int, float)) or not 0.0 <= float(v) <= 1.0:
-                raise ConfigError(f"transformers grounder: {fname} must be in [0, 1], got {v!r}")
-        if not isinstance(part_inside_fraction, (int, float)) or not 0.0 < part_inside_fraction <= 1.0:
-            raise ConfigError(f"transformers grounder: part_inside_fraction must be in (0, 1], "
-                              f"got {part_inside_fraction!r}")
-        if "{object}" not in object_query:
-            raise ConfigError("transformers grounder: object_query must contain '{object}'")
-        if "{part}" not in part_query or "{object}" not in part_query:
-            raise ConfigError("transformers grounder: part_query must contain '{part}' and '{object}'")
+    def __init__(self, config: TransformersGrounderConfig | None = None, **options: Any) -> None:
+        self.config = cfg = configure(self, config, options)
+        detector = str(cfg.detector).lower().replace("-", "_")
         self.detector = detector
-        self.detector_model = DEFAULT_DETECTOR_MODELS[detector] if detector_model is None else detector_model
-        self.detector_processor = detector_processor
-        self.sam_model = DEFAULT_SAM_MODEL if sam_model is None else sam_model
-        self.sam_processor = sam_processor
-        self.box_threshold = float(box_threshold)
-        self.text_threshold = float(text_threshold)
-        self.part_inside_fraction = float(part_inside_fraction)
-        self.object_query = object_query
-        self.part_query = part_query
-        self.device = str(device)
-        self.allow_download = bool(allow_download)
+        self.detector_model = DEFAULT_DETECTOR_MODELS[detector] if cfg.detector_model is None else cfg.detector_model
+        self.detector_processor = cfg.detector_processor
+        self.sam_model = DEFAULT_SAM_MODEL if cfg.sam_model is None else cfg.sam_model
+        self.sam_processor = cfg.sam_processor
+        self.box_threshold = float(cfg.box_threshold)
+        self.text_threshold = float(cfg.text_threshold)
+        self.part_inside_fraction = float(cfg.part_inside_fraction)
+        self.object_query = cfg.object_query
+        self.part_query = cfg.part_query
+        self.device = str(cfg.device)
+        self.allow_download = bool(cfg.allow_download)
         self._loaded = False
 
     # ------------------------------------------------------------------ loading

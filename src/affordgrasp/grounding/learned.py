@@ -36,6 +36,7 @@ from typing import Any
 import numpy as np
 
 from ..errors import GroundingError, InputError, PartGroundingError
+from ..registry import configure
 from ..types import Affordance, Grounding, Observation
 from .classes import BACKGROUND, CLASSES, OBJECT_CATEGORIES, class_names
 
@@ -343,22 +344,35 @@ def _upsample_mask(mask: np.ndarray, shape: tuple[int, int], downsample: int) ->
     return out
 
 
-class LearnedGrounder:
-    """Grounding with the learned part segmenter (CPU, one thread is enough).
+@dataclass(frozen=True)
+class LearnedGrounderConfig:
+    """Options of :class:`LearnedGrounder`."""
 
-    Args:
-        weights: checkpoint path; default the weights shipped in the package
-            (``affordgrasp/data/grounder/segmenter.pt``, see its MODEL_CARD.md).
-        threads: torch intra-op threads used for the forward pass (None: leave torch's setting).
+    #: checkpoint path (default None: the weights shipped in the package,
+    #: ``affordgrasp/data/grounder/segmenter.pt``, see its MODEL_CARD.md)
+    weights: str | Path | None = None
+    #: torch intra-op threads of the forward pass (count; None: leave torch's setting)
+    threads: int | None = None
+
+
+class LearnedGrounder:
+    """Grounding with the learned part segmenter (CPU, one thread is enough). Options:
+    :class:`LearnedGrounderConfig` (as keywords, or ``config=``; ``weights`` may also come first,
+    by position).
     """
 
     name = "learned"
+    config_class = LearnedGrounderConfig
 
-    def __init__(self, weights: str | Path | None = None, threads: int | None = None) -> None:
-        self.net, self.checkpoint = load_network(weights)
-        self.weights = str(DEFAULT_WEIGHTS if weights is None else weights)
+    def __init__(self, weights: str | Path | None = None, config: LearnedGrounderConfig | None = None,
+                 **options: Any) -> None:
+        if weights is not None:
+            options["weights"] = weights
+        self.config = cfg = configure(self, config, options)
+        self.net, self.checkpoint = load_network(cfg.weights)
+        self.weights = str(DEFAULT_WEIGHTS if cfg.weights is None else cfg.weights)
         self.downsample = int(self.checkpoint.get("downsample", DOWNSAMPLE))
-        self.threads = threads
+        self.threads = cfg.threads
         self._cache: tuple[int, np.ndarray, np.ndarray, list[PerceivedObject]] | None = None
 
     # ------------------------------------------------------------------ network

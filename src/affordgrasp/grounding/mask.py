@@ -9,12 +9,14 @@ part mask. Masks given per call in ``context`` (keys ``mask``,
 
 from __future__ import annotations
 
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
 from ..errors import InputError
+from ..registry import configure
 from ..types import Affordance, Grounding, Observation
 
 MaskLike = np.ndarray | str | Path
@@ -62,29 +64,40 @@ def _check(mask: np.ndarray, observation: Observation, what: str) -> None:
         raise InputError(f"{what} covers no valid depth (all its pixels have zero or NaN depth)")
 
 
+@dataclass(frozen=True)
+class MaskGrounderConfig:
+    """Options of :class:`MaskGrounder`: each mask an (H, W) array or an image file path (any
+    nonzero pixel is inside); ``mask`` or ``object_mask`` / ``part_mask``, not both."""
+
+    #: one mask used as both the object and the part mask (array or image path)
+    mask: MaskLike | None = None
+    #: the object's mask; its box becomes the object box (array or image path)
+    object_mask: MaskLike | None = None
+    #: the mask of the part to grasp (array or image path); default: the object mask
+    part_mask: MaskLike | None = None
+
+    def __post_init__(self) -> None:
+        if self.mask is not None and (self.object_mask is not None or self.part_mask is not None):
+            raise InputError("give either one mask or object/part masks, not both")
+
+
 class MaskGrounder:
-    """Grounding from user masks.
+    """Grounding from user masks (options: :class:`MaskGrounderConfig`; masks given with a call's
+    ``context`` take their place).
 
-    Args:
-        mask: one mask used as both object and part mask.
-        object_mask: the object's mask (its box becomes the object box).
-        part_mask: the part to grasp; defaults to the object mask.
-
-    Each is an (H, W) array or a file path. Scores are 1.0 for the given
-    masks plus ``object_pixels`` / ``part_pixels`` counts.
+    Scores are 1.0 for the given masks plus ``object_pixels`` / ``part_pixels`` counts.
     """
 
     name = "mask"
+    config_class = MaskGrounderConfig
 
-    def __init__(self, mask: MaskLike | None = None, object_mask: MaskLike | None = None,
-                 part_mask: MaskLike | None = None) -> None:
-        if mask is not None and (object_mask is not None or part_mask is not None):
-            raise InputError("give either one mask or object/part masks, not both")
-        if mask is not None:
-            self._object, self._part = load_mask(mask, "mask"), None
+    def __init__(self, config: MaskGrounderConfig | None = None, **options: Any) -> None:
+        self.config = cfg = configure(self, config, options)
+        if cfg.mask is not None:
+            self._object, self._part = load_mask(cfg.mask, "mask"), None
         else:
-            self._object = None if object_mask is None else load_mask(object_mask, "object mask")
-            self._part = None if part_mask is None else load_mask(part_mask, "part mask")
+            self._object = None if cfg.object_mask is None else load_mask(cfg.object_mask, "object mask")
+            self._part = None if cfg.part_mask is None else load_mask(cfg.part_mask, "part mask")
 
     def ground(self, observation: Observation, affordance: Affordance,
                context: dict[str, Any] | None = None) -> Grounding:

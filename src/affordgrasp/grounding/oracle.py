@@ -10,17 +10,25 @@ with perfect grounding. Results produced with it must say "oracle".
 from __future__ import annotations
 
 from collections.abc import Mapping
+from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
 
 from ..errors import GroundingError, InputError, PartGroundingError
+from ..registry import configure
 from ..types import Affordance, Grounding, Observation
 
 
 def normalise_label(label: str) -> str:
     """Lower-case, underscores and dashes as spaces, single spaces: "Wine_Glass" -> "wine glass"."""
     return " ".join(str(label).replace("_", " ").replace("-", " ").lower().split())
+
+
+@dataclass(frozen=True)
+class OracleGrounderConfig:
+    """Options of :class:`OracleGrounder`: it has none (the simulator's segmentation comes with each
+    call's ``context``)."""
 
 
 class OracleGrounder:
@@ -40,9 +48,10 @@ class OracleGrounder:
     """
 
     name = "oracle"
+    config_class = OracleGrounderConfig
 
-    def __init__(self) -> None:
-        pass
+    def __init__(self, config: OracleGrounderConfig | None = None, **options: Any) -> None:
+        self.config = configure(self, config, options)
 
     def ground(self, observation: Observation, affordance: Affordance,
                context: dict[str, Any] | None = None) -> Grounding:

@@ -19,11 +19,13 @@ import os
 import re
 import time
 from collections.abc import Sequence
+from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
 
 from ..errors import ConfigError, InputError, ReasonerError, require
+from ..registry import configure
 from ..types import Affordance
 from . import prompts
 
@@ -128,55 +130,72 @@ def parse_reply(content: str, candidates: Sequence[str] | None) -> Affordance:
                       affordance=obj["affordance"].strip(), reasoning=obj["reasoning"].strip())
 
 
-class OpenAIReasoner:
-    """Reasoner over an OpenAI-compatible chat endpoint (needs the ``[vlm]`` extra).
+@dataclass(frozen=True)
+class OpenAIReasonerConfig:
+    """Options of :class:`OpenAIReasoner`."""
 
-    Args:
-        base_url: endpoint, e.g. "http://localhost:8000/v1" (default env AFFORDGRASP_OPENAI_BASE_URL,
-            then OPENAI_BASE_URL, then the OpenAI API).
-        model: model name (default env AFFORDGRASP_VLM_MODEL, then "gpt-4o").
-        api_key: key (default env OPENAI_API_KEY; a local server with a base_url gets "EMPTY").
-        timeout_s: per-request timeout (seconds).
-        max_retries: retries after a failed attempt (0 = one attempt only).
-        retry_base_delay_s: backoff before retry k is ``retry_base_delay_s * 2**k`` seconds.
-        temperature, max_tokens: sampling settings sent with each request.
-        json_schema: send the strict json_schema response format (turn off for servers that reject it).
-        examples_path: JSON file of in-context examples (default: the shipped ``data/vlm_examples.json``);
-            see :func:`prompts.load_examples`.
-        few_shot: send the examples before the question (False: zero-shot, no examples).
-    """
+    #: OpenAI-compatible endpoint, e.g. "http://localhost:8000/v1" (default None: env
+    #: AFFORDGRASP_OPENAI_BASE_URL, then OPENAI_BASE_URL, then the OpenAI API)
+    base_url: str | None = None
+    #: model name (default None: env AFFORDGRASP_VLM_MODEL, then "gpt-4o")
+    model: str | None = None
+    #: API key (default None: env OPENAI_API_KEY; a local server with a base_url gets "EMPTY")
+    api_key: str | None = None
+    #: per-request timeout (seconds, > 0)
+    timeout_s: float = 60.0
+    #: retries after a failed attempt (count; 0 = one attempt only)
+    max_retries: int = 2
+    #: backoff before retry k is ``retry_base_delay_s * 2**k`` (seconds, >= 0)
+    retry_base_delay_s: float = 0.5
+    #: sampling temperature sent with each request (0 = greedy)
+    temperature: float = 0.0
+    #: most tokens of a reply (sent with each request)
+    max_tokens: int = 800
+    #: send the strict json_schema response format (turn off for servers that reject it)
+    json_schema: bool = True
+    #: JSON file of in-context examples (default None: the shipped ``data/vlm_examples.json``; see
+    #: :func:`prompts.load_examples`)
+    examples_path: str | None = None
+    #: send the examples before the question (False: zero-shot, no examples)
+    few_shot: bool = True
+
+    def __post_init__(self) -> None:
+        if float(self.timeout_s) <= 0:
+            raise ConfigError(f"timeout_s must be > 0 seconds, got {self.timeout_s}")
+        if int(self.max_retries) < 0:
+            raise ConfigError(f"max_retries must be >= 0, got {self.max_retries}")
+        if float(self.retry_base_delay_s) < 0:
+            raise ConfigError(f"retry_base_delay_s must be >= 0 seconds, got {self.retry_base_delay_s}")
+        if self.examples_path is not None and not bool(self.few_shot):
+            raise ConfigError("examples_path is given but few_shot is off: drop one of them")
+
+
+class OpenAIReasoner:
+    """Reasoner over an OpenAI-compatible chat endpoint (needs the ``[vlm]`` extra). Options:
+    :class:`OpenAIReasonerConfig` (as keywords, or ``config=``)."""
 
     name = "openai"
+    config_class = OpenAIReasonerConfig
 
-    def __init__(self, base_url: str | None = None, model: str | None = None, api_key: str | None = None,
-                 timeout_s: float = 60.0, max_retries: int = 2, retry_base_delay_s: float = 0.5,
-                 temperature: float = 0.0, max_tokens: int = 800, json_schema: bool = True,
-                 examples_path: str | None = None, few_shot: bool = True):
+    def __init__(self, config: OpenAIReasonerConfig | None = None, **options: Any):
+        self.config = cfg = configure(self, config, options)
         openai = require("openai", "vlm")
-        if float(timeout_s) <= 0:
-            raise ConfigError(f"timeout_s must be > 0 seconds, got {timeout_s}")
-        if int(max_retries) < 0:
-            raise ConfigError(f"max_retries must be >= 0, got {max_retries}")
-        if float(retry_base_delay_s) < 0:
-            raise ConfigError(f"retry_base_delay_s must be >= 0 seconds, got {retry_base_delay_s}")
-        self.base_url = base_url or _env("AFFORDGRASP_OPENAI_BASE_URL", "OPENAI_BASE_URL")
-        self.model = model or _env("AFFORDGRASP_VLM_MODEL") or DEFAULT_MODEL
-        key = api_key or _env("OPENAI_API_KEY")
+        self.base_url = cfg.base_url or _env("AFFORDGRASP_OPENAI_BASE_URL", "OPENAI_BASE_URL")
+        self.model = cfg.model or _env("AFFORDGRASP_VLM_MODEL") or DEFAULT_MODEL
+        key = cfg.api_key or _env("OPENAI_API_KEY")
         if not key:
             if not self.base_url:
                 raise ConfigError("the openai reasoner needs an API key: set OPENAI_API_KEY "
                                   "(or give base_url for a local server)")
             key = "EMPTY"
-        self.timeout_s = float(timeout_s)
-        self.max_retries = int(max_retries)
-        self.retry_base_delay_s = float(retry_base_delay_s)
-        self.temperature = float(temperature)
-        self.max_tokens = int(max_tokens)
-        self.json_schema = bool(json_schema)
-        self.few_shot = bool(few_shot)
-        if examples_path is not None and not self.few_shot:
-            raise ConfigError("examples_path is given but few_shot is off: drop one of them")
-        self.examples = prompts.load_examples(examples_path) if self.few_shot else []
+        self.timeout_s = float(cfg.timeout_s)
+        self.max_retries = int(cfg.max_retries)
+        self.retry_base_delay_s = float(cfg.retry_base_delay_s)
+        self.temperature = float(cfg.temperature)
+        self.max_tokens = int(cfg.max_tokens)
+        self.json_schema = bool(cfg.json_schema)
+        self.few_shot = bool(cfg.few_shot)
+        self.examples = prompts.load_examples(cfg.examples_path) if self.few_shot else []
         self._openai = openai
         self._client = openai.OpenAI(base_url=self.base_url, api_key=key, timeout=self.timeout_s, max_retries=0)
 

@@ -3,33 +3,48 @@
 from __future__ import annotations
 
 from collections.abc import Sequence
+from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 
 from ..errors import InputError
+from ..registry import configure
 from ..types import Affordance
+
+
+@dataclass(frozen=True)
+class OracleReasonerConfig:
+    """Options of :class:`OracleReasoner` (``object`` and ``part`` are required)."""
+
+    #: the target's category, as the simulator names it (e.g. "wine glass"; required)
+    object: str
+    #: the task part to hold (e.g. "stem"; required)
+    part: str
+    #: affordance text of the answer (default None: "grasp the <part> for the task")
+    affordance: str | None = None
+
+    def __post_init__(self) -> None:
+        if not isinstance(self.object, str) or not self.object.strip():
+            raise InputError("oracle reasoner: 'object' (the target category) must be a non-empty string")
+        if not isinstance(self.part, str) or not self.part.strip():
+            raise InputError("oracle reasoner: 'part' (the task part) must be a non-empty string")
 
 
 class OracleReasoner:
     """Returns the ground truth it was constructed with (simulation only, for ablations that
-    take the reasoner out of the comparison).
-
-    Args:
-        object: the target's category (as the simulator names it, e.g. "wine glass").
-        part: the task part to hold (e.g. "stem").
-        affordance: optional affordance text (default "grasp the <part> for the task").
+    take the reasoner out of the comparison). Options: :class:`OracleReasonerConfig` (as keywords,
+    or ``config=``).
     """
 
     name = "oracle"
+    config_class = OracleReasonerConfig
 
-    def __init__(self, object: str, part: str, affordance: str | None = None):
-        if not isinstance(object, str) or not object.strip():
-            raise InputError("oracle reasoner: 'object' (the target category) must be a non-empty string")
-        if not isinstance(part, str) or not part.strip():
-            raise InputError("oracle reasoner: 'part' (the task part) must be a non-empty string")
-        self.object = object.strip()
-        self.part = part.strip()
-        self.affordance = affordance or f"grasp the {self.part} for the task"
+    def __init__(self, config: OracleReasonerConfig | None = None, **options: Any):
+        self.config = cfg = configure(self, config, options)
+        self.object = cfg.object.strip()
+        self.part = cfg.part.strip()
+        self.affordance = cfg.affordance or f"grasp the {self.part} for the task"
 
     def reason(self, instruction: str, rgb: np.ndarray | None = None,
                candidates: Sequence[str] | None = None) -> Affordance:
