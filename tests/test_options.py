@@ -111,3 +111,15 @@ def test_demo_checks_settings_before_building_a_scene(tmp_path, capsys):
     rc = main(["demo", "--out", str(tmp_path), "--set", "selector.contact_tol=0.01"])
     err = capsys.readouterr().err
     assert rc == 2 and "selector backend 'ours' has no option 'contact_tol'" in err and "contact_tol_m" in err
+
+
+def test_set_settings_reach_the_typed_stage_config():
+    from affordgrasp.pipeline import PipelineConfig
+
+    backends = {"grasp": "contact_graspnet", "selector": "grid"}
+    s = check_settings(parse_settings(["grasp.num_contacts=512", "selector.cells=5", "grasp.seed=2"]), backends)
+    cfg = PipelineConfig.for_method("thinkgrasp", grasp="contact_graspnet", **pipeline_overrides(s))
+    grasp, sel = cfg.stage_config("grasp"), cfg.stage_config("selector")
+    assert (grasp.num_contacts, grasp.seed, grasp.num_points) == (512, 2, 20000) and sel.cells == 5
+    assert {o.name: o.default for o in backend_options("grasp", "contact_graspnet").values()} == {
+        f: getattr(type(grasp)(), f) for f in backend_options("grasp", "contact_graspnet")}

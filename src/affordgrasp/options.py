@@ -16,6 +16,7 @@ import dataclasses
 import inspect
 import json
 import re
+import textwrap
 from dataclasses import dataclass
 from typing import Any
 
@@ -237,3 +238,54 @@ def pipeline_overrides(settings: dict[str, dict[str, Any]]) -> dict[str, Any]:
             kw[f"{stage}_options"] = dict(settings[stage])
     kw.update(settings.get("pipeline") or {})
     return kw
+
+
+def _short(doc: str, width: int) -> str:
+    """``doc`` cut to its first clause (up to ``;``) and to ``width`` characters."""
+    text = " ".join(re.sub(r":\w+:`~?([^`]*)`", r"\1", doc).replace("``", "").split())
+    text = text.split("; ")[0]
+    return text if len(text) <= width else text[:max(0, width - 3)].rstrip() + "..."
+
+
+def _assignment(opt: Option) -> str:
+    if opt.required:
+        return f"{opt.name} (required)"
+    return f"{opt.name}={json.dumps(opt.to_dict()['default'])}"
+
+
+def options_epilog(shown: dict[str, str | tuple[str, ...]], width: int = 100) -> str:
+    """The ``--help`` text of ``--set``, from the options' docs: for each stage, every option of the
+    ``shown`` backend(s) (the command's defaults) with its default and a shortened doc, every other
+    backend's option names with their defaults, and the pipeline's own options in full."""
+    from . import registry
+
+    lines = ["--set STAGE.KEY=VALUE options (values are JSON; `affordgrasp backends STAGE NAME` prints "
+             "their full text):"]
+
+    def full(title: str, opts: dict[str, Option]) -> None:
+        lines.append(f"  {title}:" + ("" if opts else " no options"))
+        col = 4 + min(32, max((len(_assignment(o)) for o in opts.values()), default=0) + 2)
+        for o in opts.values():
+            head = f"    {_assignment(o)}"
+            if len(head) + 2 > col:  # a long default: the doc on the next line
+                lines.append(head)
+                head = ""
+            lines.append(head.ljust(col) + _short(o.doc, width - col))
+
+    for stage in STAGES:
+        if stage == "pipeline":
+            full("pipeline", backend_options("pipeline", "pipeline"))
+            continue
+        picked = shown.get(stage) or ()
+        picked = (picked,) if isinstance(picked, str) else tuple(picked)
+        for name in picked:
+            full(f"{stage} {name}", backend_options(stage, name))
+        others = [n for n in registry.names(stage) if n not in picked]
+        if others:
+            lines.append(f"  other {stage} backends:")
+            for name in others:
+                opts = backend_options(stage, name)
+                body = ", ".join(_assignment(o) for o in opts.values()) or "no options"
+                lines.extend(textwrap.wrap(f"{name}: {body}", width=width, initial_indent="    ",
+                                           subsequent_indent="        "))
+    return "\n".join(lines)

@@ -7,9 +7,41 @@ import argparse
 from .. import registry
 
 
+class _OptionsEpilog:
+    """The ``--help`` epilog listing the ``--set`` options (see :func:`affordgrasp.options.options_epilog`),
+    rendered only when help is printed: building it imports every backend module."""
+
+    def __init__(self, shown: dict) -> None:
+        self.shown = shown
+
+    def render(self, width: int = 100) -> str:
+        from ..options import options_epilog
+
+        return options_epilog(self.shown, width=max(60, width))
+
+
+class _HelpFormatter(argparse.ArgumentDefaultsHelpFormatter):
+    """Defaults in the help, and the ``--set`` options epilog kept in its own line layout."""
+
+    def _format_text(self, text):
+        if isinstance(text, _OptionsEpilog):
+            return text.render(self._width) + "\n\n"
+        return super()._format_text(text)
+
+
+def add_options_help(p: argparse.ArgumentParser, shown: dict) -> None:
+    """End ``p``'s ``--help`` with every ``--set`` option, generated from the options' docs: in full
+    (default and shortened meaning) for the ``shown`` backends (stage -> name or names: the command's
+    defaults), option names and defaults for the others, and the pipeline's own."""
+    p.epilog = _OptionsEpilog(shown)
+    p.formatter_class = _HelpFormatter
+
+
 def add_backend_arguments(p: argparse.ArgumentParser, reasoner: str | None = "knowledge",
                           grounder: str | None = None, grasp: str | None = "antipodal",
-                          selector: str | None = None) -> None:
+                          selector: str | None = None, shown: dict | None = None) -> None:
+    """The backend flags and ``--set``; ``shown``: the backends whose options ``--help`` lists in full
+    (default: the given defaults)."""
     g = p.add_argument_group("backends")
     g.add_argument("--reasoner", default=reasoner, choices=registry.names("reasoner"),
                    help="instruction -> object and part")
@@ -30,14 +62,19 @@ def add_backend_arguments(p: argparse.ArgumentParser, reasoner: str | None = "kn
                    help="transformers grounder: local directory (or hub id) of Grounding DINO / OWLv2")
     g.add_argument("--sam-model", default=None, help="transformers grounder: local directory (or hub id) of SAM")
     add_set_argument(g)
+    given = {"reasoner": reasoner, "grounder": grounder, "grasp": grasp, "selector": selector}
+    add_options_help(p, shown if shown is not None else {k: v for k, v in given.items() if v})
 
 
-def add_set_argument(p) -> None:
-    """``--set STAGE.KEY=VALUE`` (repeatable): any option of any backend, or of the pipeline."""
+def add_set_argument(p, shown: dict | None = None) -> None:
+    """``--set STAGE.KEY=VALUE`` (repeatable): any option of any backend, or of the pipeline. With
+    ``shown`` (``p`` a parser), its ``--help`` ends with the options (see :func:`add_options_help`)."""
     p.add_argument("--set", action="append", default=None, metavar="STAGE.KEY=VALUE", dest="set_options",
                    help="a backend option, e.g. --set grasp.friction_mu=0.5 or --set pipeline.mask_snap_px=4 "
-                        "(repeatable; values are JSON; `affordgrasp backends` lists every option with its "
-                        "default and meaning)")
+                        "(repeatable; values are JSON; listed below for the default backends; `affordgrasp "
+                        "backends` prints every option of every backend with its default and meaning)")
+    if shown is not None:
+        add_options_help(p, shown)
 
 
 def checked_settings(args, backends: dict) -> dict:

@@ -39,7 +39,8 @@ def add_arguments(p) -> None:
                    help="6-DoF grasp generator (antipodal: analytic; contact_graspnet: learned, extra [cgn])")
     p.add_argument("--selector", default=None, choices=registry.names("selector"),
                    help="override every method's own selector (default: each method's rule)")
-    add_set_argument(p)
+    add_set_argument(p, shown={"reasoner": "knowledge", "grounder": "oracle", "grasp": "antipodal",
+                               "selector": "ours"})
     add_sensor_argument(p, default="realsense")
     p.add_argument("--max-actions", type=int, default=1, metavar="K",
                    help="physical actions per episode (default 1: the paper's one-shot protocol); with K > 1 "

@@ -40,7 +40,8 @@ def add_arguments(p) -> None:
     p.add_argument("--grasp", default="antipodal", choices=registry.names("grasp"), help="grasp generator backend")
     p.add_argument("--reasoner", default="knowledge", choices=registry.names("reasoner"),
                    help="reasoner backend (knowledge is offline)")
-    add_set_argument(p)
+    add_set_argument(p, shown={"reasoner": "knowledge", "grounder": "oracle", "grasp": "antipodal",
+                               "selector": METHODS["ours"]["selector"]})
     p.add_argument("--max-actions", type=int, default=1, metavar="K",
                    help="physical actions allowed (default 1: one grasp); with K > 1 a blocking neighbour is "
                         "moved aside and a failed grasp retried (docs/PROTOCOL.md section 10)")

@@ -34,7 +34,10 @@ def add_arguments(p) -> None:
     p.add_argument("--part-mask", default=None, help="mask image of the part to grasp")
     p.add_argument("--method", default="ours", choices=[m for m in METHODS if m != "graspnet"],
                    help="which cloud and selection rule to use (see docs/PROTOCOL.md)")
-    add_backend_arguments(p, grounder=None, selector=None)
+    # --help lists in full the options of the backends a plain run uses (mask with masks, else transformers)
+    add_backend_arguments(p, grounder=None, selector=None,
+                          shown={"reasoner": "knowledge", "grounder": ("mask", "transformers"), "grasp": "antipodal",
+                                 "selector": METHODS["ours"]["selector"]})
     p.add_argument("--out", required=True, help="output directory")
 
 
