@@ -120,7 +120,10 @@ def test_pipeline_config_gives_typed_stage_configs():
     sel = cfg.stage_config("selector")
     assert isinstance(sel, PartContactSelectorConfig) and sel.max_reach_checks == 3
     assert cfg.stage_config("grounder") == registry.make_config("grounder", "oracle")
-    assert cfg.to_dict()["grasp_options"] == {"friction_mu": 0.6}  # the JSON form is unchanged
+    from affordgrasp.pipeline import METHOD_GRASP_OPTIONS
+
+    # the JSON form is unchanged: the options as given, over the method's own preset
+    assert cfg.to_dict()["grasp_options"] == {**METHOD_GRASP_OPTIONS["ours"]["antipodal"], "friction_mu": 0.6}
     pipe = Pipeline(cfg)
     assert pipe.generator.config == grasp and pipe.selector.config == sel
     with pytest.raises(ConfigError, match="unknown stage"):

@@ -100,3 +100,14 @@ def test_part_without_depth_is_a_reported_failure(obs):
 def test_empty_instruction_is_input_error(obs):
     with pytest.raises(InputError, match="instruction"):
         Pipeline(PipelineConfig(grounder="mask")).plan(obs, "  ", reasoner=_FixedReasoner())
+
+
+def test_method_grasp_presets_apply_to_their_generator_only_and_yield_to_the_user():
+    from affordgrasp.pipeline import METHOD_GRASP_OPTIONS
+
+    preset = METHOD_GRASP_OPTIONS["ours"]["antipodal"]
+    assert PipelineConfig.for_method("ours").grasp_options == preset
+    assert PipelineConfig.for_method("ours", grasp_options={"rescue_azimuths": 0}).grasp_options == {
+        **preset, "rescue_azimuths": 0}
+    assert PipelineConfig.for_method("affordgrasp").grasp_options == {}
+    assert PipelineConfig.for_method("ours", grasp="contact_graspnet").grasp_options == {}
