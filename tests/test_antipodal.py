@@ -5,11 +5,11 @@ import pytest
 import trimesh
 
 from affordgrasp import registry
+from affordgrasp.cloud import estimate_table_height
 from affordgrasp.errors import ConfigError, InputError
 from affordgrasp.grasping.antipodal import (
     AntipodalConfig,
     AntipodalGenerator,
-    estimate_table_height,
     fill_occluded,
 )
 from affordgrasp.grasping.base import REACH_DEFERRED, GraspContext

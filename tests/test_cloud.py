@@ -1,14 +1,26 @@
-"""Depth cleaning, support plane, mask snapping and the real-depth helpers of the antipodal generator."""
+"""Depth cleaning, support plane, up, gravity and table height, mask snapping and the real-depth helpers
+of the antipodal generator."""
 
 from __future__ import annotations
 
 import numpy as np
 import pytest
 
-from affordgrasp.cloud import DepthCleaning, clean_depth, estimate_support, snap_mask
+from affordgrasp.cloud import (
+    DepthCleaning,
+    above_table,
+    clean_depth,
+    estimate_support,
+    estimate_table_height,
+    estimate_up_cam,
+    gravity_in_camera,
+    snap_mask,
+    table_band,
+)
 from affordgrasp.errors import ConfigError
-from affordgrasp.grasping.antipodal import AntipodalConfig, axis_frames, table_band
-from affordgrasp.types import CameraIntrinsics, depth_to_points_cam
+from affordgrasp.grasping.antipodal import AntipodalConfig, axis_frames
+from affordgrasp.testing import look_at_camera
+from affordgrasp.types import CameraIntrinsics, depth_to_points_cam, invert_transform, transform_points
 
 
 def step_image(ramp_px: int = 0, holes: bool = True) -> np.ndarray:
@@ -99,6 +111,67 @@ def test_table_band_follows_the_noise():
     b = table_band(rng.normal(0, 0.0027, 5000), 0.003, 0.012)              # RealSense-like noise
     assert 0.007 < b < 0.009
     assert table_band(rng.normal(0, 0.02, 5000), 0.003, 0.012) == 0.012     # capped
+
+
+T_WC = look_at_camera([0.0, -0.45, 0.55], [0.0, 0.0, 0.0])
+
+
+def _to_cam(pts_world: np.ndarray) -> np.ndarray:
+    return transform_points(invert_transform(T_WC), pts_world)
+
+
+def test_up_estimate_from_table_plane():
+    rng = np.random.default_rng(3)
+    table = np.c_[rng.uniform(-0.4, 0.4, 4000), rng.uniform(-0.4, 0.4, 4000), np.zeros(4000)]
+    blob = rng.normal([0, 0, 0.05], 0.03, size=(1000, 3))
+    tilt = np.radians(50.0)  # camera looking down at the table, 1 m away
+    R_world_cam = np.array([[1, 0, 0], [0, -np.cos(tilt), np.sin(tilt)], [0, -np.sin(tilt), -np.cos(tilt)]])
+    t = np.array([0.0, -0.77, 0.64])
+    pts_cam = (np.vstack([table, blob]) - t) @ R_world_cam
+    up, how = estimate_up_cam(pts_cam)
+    assert how == "plane_fit"
+    assert np.degrees(np.arccos(np.clip(up @ R_world_cam.T[:, 2], -1, 1))) < 3.0
+    # no plane (points filling a 0.5 m cube) or too few points: the camera's -y
+    ball = rng.uniform(-0.25, 0.25, (2000, 3)) + [0.0, 0.0, 0.6]
+    for pts in (ball, pts_cam[:2]):
+        up, how = estimate_up_cam(pts)
+        assert how == "camera_minus_y" and np.array_equal(up, [0.0, -1.0, 0.0])
+
+
+def test_gravity_in_camera_is_world_down():
+    g = gravity_in_camera(T_WC)
+    assert abs(np.linalg.norm(g) - 1.0) < 1e-12
+    np.testing.assert_allclose(T_WC[:3, :3] @ g, [0.0, 0.0, -1.0], atol=1e-12)
+    assert np.array_equal(gravity_in_camera(None), [0.0, 1.0, 0.0])  # unknown pose: camera +y
+
+
+def test_table_height_on_noisy_points_within_a_millimetre():
+    rng = np.random.default_rng(3)
+    table = np.stack([rng.uniform(-0.2, 0.2, 20000), rng.uniform(-0.2, 0.2, 20000),
+                      0.625 + rng.normal(0.0, 0.006, 20000)], axis=1)
+    box = np.stack([rng.uniform(-0.03, 0.03, 3000), rng.uniform(-0.03, 0.03, 3000),
+                    rng.uniform(0.625, 0.705, 3000)], axis=1)
+    z = estimate_table_height(_to_cam(np.concatenate([table, box])), T_WC)
+    assert abs(z - 0.625) < 0.001, z
+    # exact depth: exactly the plane
+    flat = table.copy()
+    flat[:, 2] = 0.625
+    assert abs(estimate_table_height(_to_cam(np.concatenate([flat, box])), T_WC) - 0.625) < 1e-6
+    # no pose, too few points, or no plane holding a fair share of the points: None
+    assert estimate_table_height(_to_cam(flat), None) is None
+    assert estimate_table_height(_to_cam(flat[:10]), T_WC) is None
+    spread = np.c_[rng.uniform(-0.2, 0.2, (5000, 2)), rng.uniform(0.0, 1.0, 5000)]
+    assert estimate_table_height(_to_cam(spread), T_WC) is None
+
+
+def test_above_table_keeps_what_stands_on_it_one_point_per_voxel():
+    rng = np.random.default_rng(4)
+    table = np.c_[rng.uniform(-0.2, 0.2, (4000, 2)), 0.7 + rng.normal(0.0, 0.002, 4000)]
+    box = np.c_[rng.uniform(0.0, 0.05, (2000, 2)), rng.uniform(0.72, 0.8, 2000)]
+    out = above_table(np.concatenate([table, box]), 0.7, above_m=0.015, voxel_m=0.01)
+    assert len(out) and np.all(out[:, 2] > 0.715) and np.all(out[:, :2] >= 0.0)
+    assert len(out) <= 6 * 6 * 9                 # one point per occupied 1 cm cell of the box
+    assert above_table(table, 0.7).shape == (0, 3)
 
 
 def test_axis_frames_close_across_a_lying_handle():

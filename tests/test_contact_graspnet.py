@@ -128,19 +128,6 @@ def test_missing_distribution_names_the_install(monkeypatch):
         cg.checkpoint_path()
 
 
-def test_up_estimate_from_table_plane():
-    rng = np.random.default_rng(3)
-    table = np.c_[rng.uniform(-0.4, 0.4, 4000), rng.uniform(-0.4, 0.4, 4000), np.zeros(4000)]
-    blob = rng.normal([0, 0, 0.05], 0.03, size=(1000, 3))
-    tilt = np.radians(50.0)  # camera looking down at the table, 1 m away
-    R_world_cam = np.array([[1, 0, 0], [0, -np.cos(tilt), np.sin(tilt)], [0, -np.sin(tilt), -np.cos(tilt)]])
-    t = np.array([0.0, -0.77, 0.64])
-    pts_cam = (np.vstack([table, blob]) - t) @ R_world_cam
-    up, how = cg.estimate_up_cam(pts_cam)
-    assert how == "plane_fit"
-    assert np.degrees(np.arccos(np.clip(up @ R_world_cam.T[:, 2], -1, 1))) < 3.0
-
-
 # --------------------------------------------------------------------------- shipped weights
 
 @needs_cgn

@@ -5,19 +5,18 @@ stray-point count (no simulator)."""
 import numpy as np
 import pytest
 
+from affordgrasp.cloud import gravity_in_camera
 from affordgrasp.errors import ConfigError
 from affordgrasp.grasping.antipodal import (
     AntipodalConfig,
     AntipodalGenerator,
-    estimate_table_height,
-    gravity_in_camera,
     side_directions,
     upright_axis_frames,
 )
 from affordgrasp.grasping.base import GraspContext
 from affordgrasp.grasping.collision import PANDA_HAND, enclosure_fraction
 from affordgrasp.testing import look_at_camera
-from affordgrasp.types import GRIPPER_DEPTH_M, invert_transform, transform_points
+from affordgrasp.types import invert_transform, transform_points
 
 T_WC = look_at_camera([0.0, -0.45, 0.55], [0.0, 0.0, 0.0])
 T_CW = invert_transform(T_WC)
@@ -114,21 +113,6 @@ def test_side_directions_come_from_the_reachable_cone():
     assert 0 < len(dirs) < cfg.side_probe_azimuths and np.all(dw[:, 0] < 0), dw
     # no direction reachable: all round
     assert len(side_directions(lambda T: False, cfg, g, ref, centre)) == cfg.side_azimuths
-
-
-def test_table_height_on_noisy_points_within_a_millimetre():
-    rng = np.random.default_rng(3)
-    table = np.stack([rng.uniform(-0.2, 0.2, 20000), rng.uniform(-0.2, 0.2, 20000),
-                      0.625 + rng.normal(0.0, 0.006, 20000)], axis=1)
-    box = np.stack([rng.uniform(-0.03, 0.03, 3000), rng.uniform(-0.03, 0.03, 3000),
-                    rng.uniform(0.625, 0.705, 3000)], axis=1)
-    z = estimate_table_height(_to_cam(np.concatenate([table, box])), T_WC)
-    assert abs(z - 0.625) < 0.001, z
-    # exact depth: exactly the plane
-    flat = table.copy()
-    flat[:, 2] = 0.625
-    assert abs(estimate_table_height(_to_cam(np.concatenate([flat, box])), T_WC) - 0.625) < 1e-6
-    assert GRIPPER_DEPTH_M > 0  # the gripper convention the probes use
 
 
 def _bar_scene(noise_m: float, extra_world: np.ndarray | None = None) -> GraspContext:

@@ -1,5 +1,7 @@
 """Point-cloud and depth-image utilities shared by the stages: the support plane (table) and "up"
-without a camera pose, and the cleaning of real depth images before they become point clouds.
+without a camera pose, gravity and the table's height with one (the grasp generators and the
+simulator's obstacle cloud use them), and the cleaning of real depth images before they become
+point clouds.
 
 Real depth cameras (a RealSense D435, for example) do not give the clean steps of a rendered depth
 image: across an object edge the depth ramps over several pixels (mixed pixels: points floating
@@ -152,6 +154,109 @@ def estimate_support(points_cam: np.ndarray, threshold_m: float = 0.008, min_fra
     band = dist[np.abs(dist) < 3 * threshold_m]
     sigma = 1.4826 * float(np.median(np.abs(band - np.median(band))))
     return SupportPlane(n, d, float(inl.mean()), sigma)
+
+
+def estimate_up_cam(points_cam: np.ndarray, seed: int = 0, iterations: int = 200,
+                    inlier_m: float = 0.01, min_fraction: float = 0.15) -> tuple[np.ndarray, str]:
+    """Gravity "up" in the camera frame from the dominant plane (the table), by RANSAC.
+
+    points_cam: (N, 3) metres. Returns (unit 3-vector, how): the plane normal
+    oriented towards the camera (``"plane_fit"``), or the camera's -y axis
+    (``"camera_minus_y"``) when no plane holds ``min_fraction`` of the points.
+    """
+    fallback = (np.array([0.0, -1.0, 0.0]), "camera_minus_y")
+    pts = np.asarray(points_cam, dtype=np.float64)
+    if len(pts) < 3:
+        return fallback
+    rng = np.random.default_rng(seed)
+    if len(pts) > 5000:
+        pts = pts[rng.choice(len(pts), 5000, replace=False)]
+    best_n, best_a, best_count = None, None, 0
+    tri = rng.integers(0, len(pts), size=(iterations, 3))
+    for a, b, c in tri:
+        n = np.cross(pts[b] - pts[a], pts[c] - pts[a])
+        norm = np.linalg.norm(n)
+        if norm < 1e-9:
+            continue
+        n /= norm
+        count = int((np.abs((pts - pts[a]) @ n) < inlier_m).sum())
+        if count > best_count:
+            best_n, best_a, best_count = n, pts[a], count
+    if best_n is None or best_count < min_fraction * len(pts):
+        return fallback
+    inliers = pts[np.abs((pts - best_a) @ best_n) < inlier_m]
+    centroid = inliers.mean(axis=0)
+    _, _, vt = np.linalg.svd(inliers - centroid, full_matrices=False)  # least-squares refinement
+    n = vt[2]
+    if np.dot(n, -centroid) < 0:  # towards the camera (at the origin)
+        n = -n
+    return n, "plane_fit"
+
+
+# --------------------------------------------------------------------------
+# gravity and the table with a known camera pose
+# --------------------------------------------------------------------------
+
+def gravity_in_camera(T_world_camera: np.ndarray | None) -> np.ndarray:
+    """Unit gravity direction in the camera frame (camera +y when the pose is unknown)."""
+    if T_world_camera is None:
+        return np.array([0.0, 1.0, 0.0])
+    R = np.asarray(T_world_camera, dtype=float)[:3, :3]
+    g = R.T @ np.array([0.0, 0.0, -1.0])
+    return g / np.maximum(np.linalg.norm(g, axis=-1, keepdims=True), 1e-12)
+
+
+def estimate_table_height(scene_pts_cam: np.ndarray, T_world_camera: np.ndarray | None,
+                          bin_m: float = 0.004, refine_m: float = 0.012) -> float | None:
+    """Height (world z, metres) of the dominant horizontal plane of the scene, or None.
+
+    The fullest ``bin_m`` height bin holds the plane; its height is then the median of the points
+    within ``refine_m`` of it, twice (on a noisy depth camera - 7 mm of noise at 0.8 m - the fullest
+    bin alone lands anywhere within 2-3 mm of the table; on exact depth the median is the plane's)."""
+    if T_world_camera is None or len(scene_pts_cam) < 50:
+        return None
+    T = np.asarray(T_world_camera, dtype=float)
+    step = max(1, len(scene_pts_cam) // 20000)
+    zw = scene_pts_cam[::step] @ T[2, :3] + T[2, 3]
+    lo, hi = np.percentile(zw, [0.5, 99.5])
+    if hi - lo < bin_m:
+        return float(np.median(zw))
+    hist, edges = np.histogram(zw, bins=max(1, int(np.ceil((hi - lo) / bin_m))), range=(lo, hi))
+    k = int(hist.argmax())
+    sel = (zw >= edges[k]) & (zw <= edges[k + 1])
+    # only trust a plane that holds a fair share of the points
+    if sel.sum() < 0.15 * len(zw):
+        return None
+    z = float(np.median(zw[sel]))
+    for _ in range(2):
+        near = zw[np.abs(zw - z) < refine_m]
+        if len(near):
+            z = float(np.median(near))
+    return z
+
+
+def table_band(heights_m: np.ndarray, least_m: float, most_m: float) -> float:
+    """Height above the table plane below which scene points count as the table (metres).
+
+    3 robust standard deviations (1.4826 x the median absolute deviation) of the heights of the
+    points within ``most_m`` of the plane, clipped to [least_m, most_m]: a rendered depth image gives
+    ``least_m``, a RealSense (about 2.7 mm of flat-surface noise at 0.5 m) about 8 mm.
+    """
+    h = np.asarray(heights_m, dtype=float)
+    near = h[np.abs(h) < most_m]
+    if len(near) < 50:
+        return float(least_m)
+    sigma = 1.4826 * float(np.median(np.abs(near - np.median(near))))
+    return float(np.clip(3.0 * sigma, least_m, most_m))
+
+
+def above_table(points_world: np.ndarray, table_z: float, above_m: float = 0.015,
+                voxel_m: float = 0.01) -> np.ndarray:
+    """The world points (z up) higher than ``table_z + above_m``, one per ``voxel_m`` cell
+    (:func:`voxel_downsample`): what stands on the table, without the table."""
+    pts = np.asarray(points_world)
+    pts = pts[pts[:, 2] > table_z + above_m]
+    return voxel_downsample(pts, voxel_m) if len(pts) else pts
 
 
 # --------------------------------------------------------------------------

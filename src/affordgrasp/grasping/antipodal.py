@@ -38,6 +38,7 @@ from enum import IntEnum
 import numpy as np
 from scipy.spatial import cKDTree
 
+from ..cloud import estimate_table_height, gravity_in_camera, table_band
 from ..errors import ConfigError, InputError
 from ..types import GRIPPER_DEPTH_M, GRIPPER_MAX_WIDTH_M, Grasps
 from .base import REACH_DEFERRED, GraspContext, reachability
@@ -249,43 +250,6 @@ def _frames(approach: np.ndarray, closing: np.ndarray) -> np.ndarray:
     return np.stack([x, y, z], axis=2)
 
 
-def gravity_in_camera(T_world_camera: np.ndarray | None) -> np.ndarray:
-    """Unit gravity direction in the camera frame (camera +y when the pose is unknown)."""
-    if T_world_camera is None:
-        return np.array([0.0, 1.0, 0.0])
-    R = np.asarray(T_world_camera, dtype=float)[:3, :3]
-    return _unit(R.T @ np.array([0.0, 0.0, -1.0]))
-
-
-def estimate_table_height(scene_pts_cam: np.ndarray, T_world_camera: np.ndarray | None,
-                          bin_m: float = 0.004, refine_m: float = 0.012) -> float | None:
-    """Height (world z, metres) of the dominant horizontal plane of the scene, or None.
-
-    The fullest ``bin_m`` height bin holds the plane; its height is then the median of the points
-    within ``refine_m`` of it, twice (on a noisy depth camera - 7 mm of noise at 0.8 m - the fullest
-    bin alone lands anywhere within 2-3 mm of the table; on exact depth the median is the plane's)."""
-    if T_world_camera is None or len(scene_pts_cam) < 50:
-        return None
-    T = np.asarray(T_world_camera, dtype=float)
-    step = max(1, len(scene_pts_cam) // 20000)
-    zw = scene_pts_cam[::step] @ T[2, :3] + T[2, 3]
-    lo, hi = np.percentile(zw, [0.5, 99.5])
-    if hi - lo < bin_m:
-        return float(np.median(zw))
-    hist, edges = np.histogram(zw, bins=max(1, int(np.ceil((hi - lo) / bin_m))), range=(lo, hi))
-    k = int(hist.argmax())
-    sel = (zw >= edges[k]) & (zw <= edges[k + 1])
-    # only trust a plane that holds a fair share of the points
-    if sel.sum() < 0.15 * len(zw):
-        return None
-    z = float(np.median(zw[sel]))
-    for _ in range(2):
-        near = zw[np.abs(zw - z) < refine_m]
-        if len(near):
-            z = float(np.median(near))
-    return z
-
-
 def axis_frames(tgt: np.ndarray, g: np.ndarray, cfg: AntipodalConfig,
                 robust_top: bool = False) -> tuple[np.ndarray, np.ndarray]:
     """Part-axis candidate frames: (K, 3, 3) rotations and (K, 3) fingertip centres (camera frame).
@@ -432,21 +396,6 @@ def side_frames(p: np.ndarray, n_p: np.ndarray, g: np.ndarray, dirs: np.ndarray,
     and each of ``side_elevations_deg``, fingers closing horizontally, the fingertip centre
     ``side_depth_m`` inside the surface. (K, 3, 3) rotations, (K, 3) centres."""
     return _side_frames_at(p - cfg.side_depth_m * n_p, dirs, g, cfg)
-
-
-def table_band(heights_m: np.ndarray, least_m: float, most_m: float) -> float:
-    """Height above the table plane below which scene points count as the table (metres).
-
-    3 robust standard deviations (1.4826 x the median absolute deviation) of the heights of the
-    points within ``most_m`` of the plane, clipped to [least_m, most_m]: a rendered depth image gives
-    ``least_m``, a RealSense (about 2.7 mm of flat-surface noise at 0.5 m) about 8 mm.
-    """
-    h = np.asarray(heights_m, dtype=float)
-    near = h[np.abs(h) < most_m]
-    if len(near) < 50:
-        return float(least_m)
-    sigma = 1.4826 * float(np.median(np.abs(near - np.median(near))))
-    return float(np.clip(3.0 * sigma, least_m, most_m))
 
 
 def fill_occluded(scene_cam: np.ndarray, own_cam: np.ndarray, depth_m: float, step_m: float, own_gap_m: float,

@@ -30,6 +30,7 @@ from typing import Any
 
 import numpy as np
 
+from ..cloud import estimate_up_cam
 from ..errors import ConfigError, InputError, MissingExtraError
 from ..types import GRIPPER_DEPTH_M, GRIPPER_MAX_WIDTH_M, Grasps
 from .base import GraspContext
@@ -365,43 +366,6 @@ def _rotation_up(up: np.ndarray, x_hint: np.ndarray) -> np.ndarray:
     x /= np.linalg.norm(x)
     y = np.cross(z, x)
     return np.stack([x, y, z], axis=0)
-
-
-def estimate_up_cam(points_cam: np.ndarray, seed: int = 0, iterations: int = 200,
-                    inlier_m: float = 0.01, min_fraction: float = 0.15) -> tuple[np.ndarray, str]:
-    """Gravity "up" in the camera frame from the dominant plane (the table), by RANSAC.
-
-    points_cam: (N, 3) metres. Returns (unit 3-vector, how): the plane normal
-    oriented towards the camera (``"plane_fit"``), or the camera's -y axis
-    (``"camera_minus_y"``) when no plane holds ``min_fraction`` of the points.
-    """
-    fallback = (np.array([0.0, -1.0, 0.0]), "camera_minus_y")
-    pts = np.asarray(points_cam, dtype=np.float64)
-    if len(pts) < 3:
-        return fallback
-    rng = np.random.default_rng(seed)
-    if len(pts) > 5000:
-        pts = pts[rng.choice(len(pts), 5000, replace=False)]
-    best_n, best_a, best_count = None, None, 0
-    tri = rng.integers(0, len(pts), size=(iterations, 3))
-    for a, b, c in tri:
-        n = np.cross(pts[b] - pts[a], pts[c] - pts[a])
-        norm = np.linalg.norm(n)
-        if norm < 1e-9:
-            continue
-        n /= norm
-        count = int((np.abs((pts - pts[a]) @ n) < inlier_m).sum())
-        if count > best_count:
-            best_n, best_a, best_count = n, pts[a], count
-    if best_n is None or best_count < min_fraction * len(pts):
-        return fallback
-    inliers = pts[np.abs((pts - best_a) @ best_n) < inlier_m]
-    centroid = inliers.mean(axis=0)
-    _, _, vt = np.linalg.svd(inliers - centroid, full_matrices=False)  # least-squares refinement
-    n = vt[2]
-    if np.dot(n, -centroid) < 0:  # towards the camera (at the origin)
-        n = -n
-    return n, "plane_fit"
 
 
 # --------------------------------------------------------------------------

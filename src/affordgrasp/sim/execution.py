@@ -196,14 +196,12 @@ def _link_hull(client: int, body: int, link: int) -> np.ndarray | None:
 
 def observed_obstacles(observation, table_z: float, above_m: float = 0.015, voxel_m: float = 0.01) -> np.ndarray:
     """World points of ``observation`` higher than ``table_z + above_m``, one per ``voxel_m`` cell."""
-    from ..cloud import voxel_downsample
+    from ..cloud import above_table
 
     T = getattr(observation, "T_world_camera", None)
     if T is None:
         return np.zeros((0, 3))
-    pts = transform_points(T, observation.points_cam())
-    pts = pts[pts[:, 2] > table_z + above_m]
-    return voxel_downsample(pts, voxel_m) if len(pts) else pts
+    return above_table(transform_points(T, observation.points_cam()), table_z, above_m, voxel_m)
 
 
 def _obstacle_array(world, observation, obstacles_world) -> np.ndarray | None:
