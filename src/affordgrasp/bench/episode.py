@@ -86,7 +86,7 @@ def start_episode(spec) -> tuple[dict[str, Any], Any, Any]:
     return record, pipe, scene
 
 
-def _observe(scene, pipe, record: dict[str, Any]):
+def observe(scene, pipe, record: dict[str, Any]):
     """Render the camera (timed as ``timings_ms["render"]``) and fill the record's candidate labels:
     the simulator's labels in view, or, with the reasoner and the ``learned`` grounder, the
     categories the segmenter perceives. Returns (render, visible labels)."""
@@ -107,7 +107,7 @@ def _observe(scene, pipe, record: dict[str, Any]):
     return render, visible
 
 
-def _oracle_inputs(cfg, target, render) -> tuple[Any, dict[str, Any] | None]:
+def oracle_inputs(cfg, target, render) -> tuple[Any, dict[str, Any] | None]:
     """What the ``oracle`` backends receive (and nothing else does): the target's object and part
     for the oracle reasoner, the renderer's masks for the oracle grounder. Returns
     (reasoner or None, grounding_context or None)."""
@@ -122,7 +122,20 @@ def _oracle_inputs(cfg, target, render) -> tuple[Any, dict[str, Any] | None]:
     return reasoner, grounding_context
 
 
-def _record_plan(record: dict[str, Any], result) -> bool:
+def plan_inputs(scene, pipe, render) -> dict[str, Any]:
+    """The keyword arguments of ``Pipeline.plan`` beside the observation, the instruction and the
+    labels: what the oracle backends receive (:func:`oracle_inputs`) and the reachability callback
+    (IK for the grasp and the pre-grasp, arm clear of the table and of the observed cloud: what a
+    motion planner would check)."""
+    from ..sim.execution import make_reachable
+
+    obs = render.observation
+    reasoner, grounding_context = oracle_inputs(pipe.config, scene.target, render)
+    reachable = make_reachable(scene, obs.T_world_camera, observation=obs)
+    return {"grounding_context": grounding_context, "reasoner": reasoner, "extra": {"reachable": reachable}}
+
+
+def record_plan(record: dict[str, Any], result) -> bool:
     """Copy the plan's timings, chosen object and part, and proposal count into the record; on a
     failed plan also its failure class and message. Returns True when the plan gave a grasp."""
     record["timings_ms"].update(result.timings_ms)
@@ -138,16 +151,18 @@ def _record_plan(record: dict[str, Any], result) -> bool:
     return True
 
 
-def _execute_and_record(scene, record: dict[str, Any], result, method: str) -> None:
+def execute_and_record(scene, record: dict[str, Any], result, method: str, on_frame=None):
     """Execute the plan's best grasp in the simulator (timed as ``timings_ms["execute"]``) and write
-    the grasp, the verdict, the outcome, the execution details and the held object into the record."""
+    the grasp, the verdict, the outcome, the execution details and the held object into the record.
+    ``on_frame`` goes to :func:`~affordgrasp.sim.execution.execute_grasp` (the demo's animation).
+    Returns the :class:`~affordgrasp.types.Outcome`."""
     from ..sim.execution import execute_grasp
 
     T_world_grasp = result.T_world_grasp
     record["grasp"] = {"T_world_grasp": np.round(T_world_grasp, 5).tolist(),
                        "score": float(result.grasps.score[0]), "width_m": float(result.grasps.width_m[0])}
     t0 = time.perf_counter()
-    outcome = execute_grasp(scene, T_world_grasp, float(result.grasps.width_m[0]))
+    outcome = execute_grasp(scene, T_world_grasp, float(result.grasps.width_m[0]), on_frame=on_frame)
     record["timings_ms"]["execute"] = (time.perf_counter() - t0) * 1e3
     record.update(success=bool(outcome.success), lifted=bool(outcome.lifted), on_part=bool(outcome.on_part),
                   failure=None if outcome.success else (outcome.failure or Failure.SLIPPED))
@@ -160,29 +175,23 @@ def _execute_and_record(scene, record: dict[str, Any], result, method: str) -> N
         record["held_object"] = held
     if method == "graspnet":
         record["chosen_object"] = held
+    return outcome
 
 
 def _one_shot(record: dict[str, Any], pipe, scene, method: str) -> None:
     """The one-shot episode's body, filling ``record``: observe, plan with the method's pipeline
     (the arm's reachability checked as a motion planner would), then execute the chosen grasp."""
-    from ..sim.execution import make_reachable
-
-    render, visible = _observe(scene, pipe, record)
-    obs = render.observation
-    reasoner, grounding_context = _oracle_inputs(pipe.config, scene.target, render)
-    # IK for the grasp and the pre-grasp, arm clear of the table and of the observed cloud:
-    # what a motion planner would check
-    reachable = make_reachable(scene, obs.T_world_camera, observation=obs)
+    render, visible = observe(scene, pipe, record)
+    inputs = plan_inputs(scene, pipe, render)
     try:
-        result = pipe.plan(obs, record["instruction"], visible, grounding_context=grounding_context,
-                           reasoner=reasoner, extra={"reachable": reachable})
+        result = pipe.plan(render.observation, record["instruction"], visible, **inputs)
     except AffordGraspError as e:
         msg = str(e)
         record["failure"] = recorded(of_error(e))
         record["error"] = msg
         return
-    if _record_plan(record, result):
-        _execute_and_record(scene, record, result, method)
+    if record_plan(record, result):
+        execute_and_record(scene, record, result, method)
 
 
 def run_episode(spec) -> dict[str, Any]:

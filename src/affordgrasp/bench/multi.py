@@ -587,13 +587,13 @@ def run_multi_episode(spec, max_actions: int) -> dict[str, Any]:
     :func:`affordgrasp.bench.episode.run_episode` for the one-shot episode and the record)."""
     import traceback
 
-    from .episode import _oracle_inputs, start_episode
+    from .episode import oracle_inputs, start_episode
 
     record, pipe, scene = start_episode(spec)
     cfg, method = pipe.config, spec.method
     try:
         render = scene.render()  # the first observation; its labels in view, as the one-shot record has them
-        reasoner, _ = _oracle_inputs(cfg, scene.target, render)
+        reasoner, _ = oracle_inputs(cfg, scene.target, render)
         record["candidates"] = render.labels_in_view()
         out = multi_action_loop(scene, pipe, record["instruction"], max_actions, reasoner=reasoner,
                                 oracle_grounding=cfg.use_reasoner and cfg.grounder == "oracle",

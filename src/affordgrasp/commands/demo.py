@@ -112,21 +112,19 @@ def run(args) -> int:
 def _observe_and_plan(d: _Demo) -> int:
     """Render the scene, then run the multi-action loop (``--max-actions`` > 1) or plan one grasp
     with oracle grounding and the arm's reachability, print the inferred task, object and part,
-    and write the plan's outputs; a plan without a grasp writes outcome.json and returns 1."""
+    and write the plan's outputs; a plan without a grasp writes outcome.json and returns 1. The
+    steps are the benchmark episode's (:mod:`affordgrasp.bench.episode`), their record kept here
+    only for the execution time."""
+    from ..bench.episode import observe, plan_inputs, record_plan
     from ..io import write_plan_outputs
-    from ..sim.execution import make_reachable
 
     args, scene = d.args, d.scene
-    render = scene.render()
-    obs = render.observation
-    visible = render.labels_in_view()
+    record: dict[str, Any] = {"timings_ms": {}}
+    render, visible = observe(scene, d.pipe, record)
     print(f"objects in view: {', '.join(visible)}")
-    ctx = render.oracle_context(scene.target.instance_id)
-    T_wc = obs.T_world_camera
     if args.max_actions > 1:
         return _run_multi(args, scene, d.pipe, d.cfg, d.out, d.sensor, d.target_cat, d.t_start)
-    result = d.pipe.plan(obs, args.instruction, visible, grounding_context=ctx,
-                         extra={"reachable": make_reachable(scene, T_wc, observation=obs)})
+    result = d.pipe.plan(render.observation, args.instruction, visible, **plan_inputs(scene, d.pipe, render))
     a = result.affordance
     print(f"instruction: {args.instruction!r}")
     if a is not None:
@@ -135,18 +133,20 @@ def _observe_and_plan(d: _Demo) -> int:
     title = f"{args.instruction!r} -> {a.object} / {a.part}" if a else args.instruction
     paths = write_plan_outputs(result, d.out, title=title)
     timings = {k: round(v, 1) for k, v in result.timings_ms.items()}
-    if not result.ok:
+    if not record_plan(record, result):
         print(f"no grasp: {result.message}")
         (d.out / "outcome.json").write_text(json.dumps({"success": False, "failure": result.failure,
                                                         "message": result.message, "sensor": d.sensor}, indent=2))
         return 1
-    return _execute(d, result, paths, timings)
+    return _execute(d, record, result, paths, timings)
 
 
-def _execute(d: _Demo, result, paths: dict, timings: dict[str, float]) -> int:
-    """Print the chosen grasp, execute it on the simulated robot (recording execution.gif unless
-    ``--no-gif``), print the outcome and the timings, write outcome.json. Returns 0 on success."""
-    from ..sim.execution import execute_grasp
+def _execute(d: _Demo, record: dict[str, Any], result, paths: dict, timings: dict[str, float]) -> int:
+    """Print the chosen grasp, execute it on the simulated robot (the episode's
+    :func:`~affordgrasp.bench.episode.execute_and_record`, recording execution.gif unless
+    ``--no-gif``), print the outcome and the timings, write outcome.json. Returns 0 once executed,
+    whatever the outcome."""
+    from ..bench.episode import execute_and_record
     from ..viz import write_gif
 
     args, cfg, out, robot = d.args, d.cfg, d.out, d.scene.world.robot
@@ -157,10 +157,9 @@ def _execute(d: _Demo, result, paths: dict, timings: dict[str, float]) -> int:
           f"approach {np.round(Tw[:3, 2], 2).tolist()}, "
           f"width {g.width_m[0] * 100:.1f} cm, score {g.score[0]:.2f} ({result.n_proposed} proposed)")
     frames, on_frame = ([], None) if args.no_gif else _gif_recorder(d.scene, robot)
-    t0 = time.perf_counter()
-    outcome = execute_grasp(d.scene, Tw, float(g.width_m[0]), on_frame=on_frame)
+    outcome = execute_and_record(d.scene, record, result, args.method, on_frame=on_frame)
     robot.step_hook = None
-    timings["execute"] = round((time.perf_counter() - t0) * 1e3, 1)
+    timings["execute"] = round(record["timings_ms"]["execute"], 1)
     if frames:
         write_gif(out / "execution.gif", frames, fps=12)
         paths["gif"] = out / "execution.gif"
