@@ -163,6 +163,7 @@ NPY_DTYPES = st.one_of(hnp.scalar_dtypes(), hnp.byte_string_dtypes(), hnp.unicod
                        hnp.nested_dtypes(max_itemsize=32))
 
 
+@pytest.mark.slow  # 4-5 s; test_depth_npy_random_and_corrupted_bytes fuzzes the reader in the fast tier
 @FUZZ
 @given(a=hnp.arrays(NPY_DTYPES, hnp.array_shapes(min_dims=0, max_dims=4, min_side=0, max_side=8)))
 def test_depth_npy_of_random_shape_and_dtype(a):
