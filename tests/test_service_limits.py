@@ -56,6 +56,9 @@ def _bomb() -> bytes:
     return buf.getvalue()
 
 
+BOMB = _bomb()  # made once (about 2 s) for the three fields that receive it
+
+
 def files(**over):
     f = {"rgb": ("rgb.png", RGB, "image/png"), "depth": ("depth.npy", DEPTH, "application/octet-stream"),
          "camera": ("camera.json", CAMERA, "application/json"), "mask": ("mask.png", MASK, "image/png")}
@@ -101,9 +104,9 @@ def test_backend_options_reach_the_worker_checked_and_typed(client):
 
 BAD = {
     # name: (files overrides, form overrides, status, field, word in the error)
-    "bomb_rgb": ({"rgb": _bomb()}, {}, 400, "rgb", "pixels"),
-    "bomb_mask": ({"mask": _bomb()}, {}, 400, "mask", "pixels"),
-    "bomb_depth_png": ({"depth": _bomb()}, {}, 400, "depth", "pixels"),
+    "bomb_rgb": ({"rgb": BOMB}, {}, 400, "rgb", "pixels"),
+    "bomb_mask": ({"mask": BOMB}, {}, 400, "mask", "pixels"),
+    "bomb_depth_png": ({"depth": BOMB}, {}, 400, "depth", "pixels"),
     "npy_header_huge": ({"depth": _npy(np.zeros((1, 1), np.float32)).replace(b"(1, 1)", b"(99999, 99999)")},
                         {}, 400, "depth", "depth"),
     "too_many_pixels": ({"rgb": _png(np.zeros((500, 500, 3), np.uint8))}, {}, 400, "rgb", "limit of 200000"),
