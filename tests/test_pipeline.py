@@ -10,7 +10,7 @@ from test_plan_cli import dump_scene
 from affordgrasp.errors import ConfigError, InputError
 from affordgrasp.io import load_observation
 from affordgrasp.pipeline import METHODS, Pipeline, PipelineConfig
-from affordgrasp.types import Affordance, Grounding
+from affordgrasp.types import Affordance, Grounding, Observation
 
 
 @pytest.mark.parametrize("kind,choice", [("reasoner", "knowledge"), ("grounder", "mask"), ("grasp", "antipodal"),
@@ -111,3 +111,22 @@ def test_method_grasp_presets_apply_to_their_generator_only_and_yield_to_the_use
         **preset, "rescue_azimuths": 0}
     assert PipelineConfig.for_method("affordgrasp").grasp_options == {}
     assert PipelineConfig.for_method("ours", grasp="contact_graspnet").grasp_options == {}
+
+
+def test_obstacle_observation_drops_flying_pixels_on_sensor_depth_only():
+    from affordgrasp.types import CameraIntrinsics
+
+    z = np.full((60, 80), 0.5, np.float32)
+    z[:, 40:] = 0.45
+    z[0, :40] = 0.0  # holes: a sensor's image (the cleaning's auto test)
+    z[30, 20] = 0.40  # a pixel flying 10 cm off the table: no obstacle for the arm
+    obs = Observation(np.zeros((60, 80, 3), np.uint8), z, CameraIntrinsics(80, 60, 80.0, 80.0, 40.0, 30.0))
+    ours = Pipeline(PipelineConfig.for_method("ours"))
+    assert ours.config.clean_obstacle_depth
+    cleaned = ours.obstacle_observation(obs)
+    assert cleaned is not obs and cleaned.depth_m[30, 20] == 0 and obs.depth_m[30, 20] == np.float32(0.40)
+    assert np.count_nonzero(cleaned.depth_m != np.where(z > 0, z, 0)) == 1  # nothing else touched
+    # the paper's methods keep the raw cloud; rendered (hole-free) depth is never cleaned
+    assert Pipeline(PipelineConfig.for_method("affordgrasp")).obstacle_observation(obs) is obs
+    rendered = Observation(obs.rgb, np.where(z > 0, z, 0.5).astype(np.float32), obs.intrinsics)
+    assert ours.obstacle_observation(rendered) is rendered

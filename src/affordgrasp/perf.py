@@ -190,11 +190,11 @@ def _plan_scene(state: _PlanPath, cfg: PerfConfig, pipes: tuple[Any, Any], scene
     render = scene.render()
     if not state.warmed:  # imports and first-call caches out of the numbers
         _plan(pipe, scene, render, make_reachable(scene, render.observation.T_world_camera,
-                                                  observation=render.observation))
+                                                  observation=pipe.obstacle_observation(render.observation)))
         state.warmed = True
     for reach in (False, True):
         cb = make_reachable(scene, render.observation.T_world_camera,
-                            observation=render.observation) if reach else None
+                            observation=pipe.obstacle_observation(render.observation)) if reach else None
         prof = state.profiler is not None and reach and res_name == "640x480" and \
             sensor == cfg.sensors[0]
         if prof:
@@ -262,7 +262,8 @@ def _episode_row(cfg: PerfConfig, pipe, fast_cfg, setting: str, obj: str, seed: 
         render = scene.render()
         row["render"] = (time.perf_counter() - t0) * 1e3
         t0 = time.perf_counter()
-        reach = make_reachable(scene, render.observation.T_world_camera, observation=render.observation)
+        reach = make_reachable(scene, render.observation.T_world_camera,
+                               observation=pipe.obstacle_observation(render.observation))
         res, _ = _plan(pipe, scene, render, reach)
         row["plan"] = (time.perf_counter() - t0) * 1e3
         if res.ok:

@@ -52,7 +52,7 @@ METHODS: dict[str, dict[str, Any]] = {
     # ours: grasps on the part cloud with the whole object as context, both contacts on the part and
     # neither finger pad on another part, reachability checked before choosing (the generator's
     # gravity-torque term is used by every method that has an object cloud)
-    "ours": {"cloud": "part", "selector": "ours"},
+    "ours": {"cloud": "part", "selector": "ours", "clean_obstacle_depth": True},
 }
 assert tuple(METHODS) == PROTOCOL_METHODS, "the presets are the protocol's methods, in its order"
 
@@ -106,6 +106,11 @@ class PipelineConfig:
     #: on sensor depth, an edge-preserving median of this many pixels (around the target only;
     #: 0 = none; see :func:`affordgrasp.cloud.smooth_depth`)
     depth_smoothing_px: int = 0
+    #: on sensor depth, the obstacle cloud of the arm's reachability check
+    #: (:meth:`Pipeline.obstacle_observation`) is built from the whole frame with its mixed and
+    #: flying pixels dropped (``depth_cleaning``), not from the raw depth (off by default: the
+    #: paper's methods keep the raw cloud; ``ours`` turns it on)
+    clean_obstacle_depth: bool = False
 
     def __post_init__(self) -> None:
         for kind, name in (("reasoner", self.reasoner), ("grounder", self.grounder), ("grasp", self.grasp),
@@ -448,6 +453,18 @@ class Pipeline:
         grow = float(margin) + 0.02
         lo, hi = pts.min(axis=0) - grow, pts.max(axis=0) + grow
         return _box_window(lo, hi, K, depth.shape), lo, hi
+
+    def obstacle_observation(self, observation: Observation) -> Observation:
+        """The observation whose cloud the robot's reachability check avoids
+        (:func:`affordgrasp.sim.execution.make_reachable`): with ``clean_obstacle_depth`` on sensor
+        depth, a copy whose mixed and flying pixels are dropped over the whole frame (a stray pixel
+        between two objects is no obstacle for the arm); otherwise ``observation`` itself."""
+        if not self.config.clean_obstacle_depth or not cleaning_applies(observation.depth_m, self._cleaning):
+            return observation
+        support = estimate_support(_grid_points(observation.depth_m, observation.intrinsics, 3))
+        noise = support.residual_std_m if support is not None else None
+        depth, _ = clean_depth(observation.depth_m, self._cleaning, noise)
+        return replace(observation, depth_m=depth)
 
     def _clouds(self, observation: Observation, grounding: Grounding | None) -> _Clouds:
         """The cloud stage: the sensor depth cleaned, "up" and the table, the masks snapped to the

@@ -126,12 +126,12 @@ def plan_inputs(scene, pipe, render) -> dict[str, Any]:
     """The keyword arguments of ``Pipeline.plan`` beside the observation, the instruction and the
     labels: what the oracle backends receive (:func:`oracle_inputs`) and the reachability callback
     (IK for the grasp and the pre-grasp, arm clear of the table and of the observed cloud: what a
-    motion planner would check)."""
+    motion planner would check; the cloud as :meth:`Pipeline.obstacle_observation` gives it)."""
     from ..sim.execution import make_reachable
 
     obs = render.observation
     reasoner, grounding_context = oracle_inputs(pipe.config, scene.target, render)
-    reachable = make_reachable(scene, obs.T_world_camera, observation=obs)
+    reachable = make_reachable(scene, obs.T_world_camera, observation=pipe.obstacle_observation(obs))
     return {"grounding_context": grounding_context, "reasoner": reasoner, "extra": {"reachable": reachable}}
 
 

@@ -100,6 +100,15 @@ def excluding(reachable, T_world_camera: np.ndarray, excluded: list[np.ndarray],
     return reach
 
 
+def _reach(scene, pipe, obs, excluded: list[np.ndarray], cfg: MultiConfig):
+    """The episode's reachability callback (the arm clear of the cloud the pipeline's
+    :meth:`~affordgrasp.pipeline.Pipeline.obstacle_observation` gives) with ``excluded`` answered False."""
+    from ..sim.execution import make_reachable
+
+    reachable = make_reachable(scene, obs.T_world_camera, observation=pipe.obstacle_observation(obs))
+    return excluding(reachable, obs.T_world_camera, excluded, cfg)
+
+
 def drop_excluded(grasps: Grasps, T_world_camera: np.ndarray, excluded: list[np.ndarray],
                   cfg: MultiConfig = MultiConfig()) -> Grasps:
     """``grasps`` without the excluded ones (for selectors that do not ask the callback)."""
@@ -217,8 +226,6 @@ def choose_blocker(scene, pipe, obs: Observation, instruction: str, visible, pla
     ranked candidates (``object``, ``instance``, ``mask``, ``enables``, ``near_points``,
     ``distance_m``), best first, and the mask source. ``only``: the neighbours with this label,
     nearest first, without planning (the object a failed grasp lifted or held with the target)."""
-    from ..sim.execution import make_reachable
-
     g = plan.grounding
     if g is None or obs.T_world_camera is None:
         return [], "no grounding of the target"
@@ -235,8 +242,7 @@ def choose_blocker(scene, pipe, obs: Observation, instruction: str, visible, pla
         depth = np.array(obs.depth_m, copy=True)
         depth[c["mask"]] = 0.0  # the neighbour's points taken out: no obstacle for hand nor arm
         obs2 = Observation(obs.rgb, depth, obs.intrinsics, obs.T_world_camera)
-        reach = excluding(make_reachable(scene, obs.T_world_camera, observation=obs2), obs.T_world_camera,
-                          excluded_target, cfg)
+        reach = _reach(scene, pipe, obs2, excluded_target, cfg)
         try:
             res = pipe.plan(obs2, instruction, visible, grounding_context=grounding_context, reasoner=reasoner,
                             extra={"reachable": reach})
@@ -294,10 +300,7 @@ class _Loop:
         return render.observation, visible, ctx
 
     def plan_target(self, obs, visible, ctx):
-        from ..sim.execution import make_reachable
-
-        reach = excluding(make_reachable(self.scene, obs.T_world_camera, observation=obs), obs.T_world_camera,
-                          self.excluded.get("target", []), self.cfg)
+        reach = _reach(self.scene, self.pipe, obs, self.excluded.get("target", []), self.cfg)
         result = self.pipe.plan(obs, self.instruction, visible, grounding_context=ctx, reasoner=self.reasoner,
                                 extra={"reachable": reach})
         for k, v in result.timings_ms.items():
@@ -392,7 +395,7 @@ class _Loop:
         """Action k: move the neighbour that blocks the target most (``only``: the nearest object of
         that label). False when nothing can be removed."""
         from ..sim.actions import place_aside
-        from ..sim.execution import make_reachable, observed_obstacles
+        from ..sim.execution import observed_obstacles
 
         t0 = time.perf_counter()
         ranked, source = choose_blocker(self.scene, self.pipe, obs, self.instruction, visible, result, ctx,
@@ -403,8 +406,7 @@ class _Loop:
         for c in ranked[:3]:
             key = ("neighbour", c["instance"] if c["instance"] is not None else c["object"])
             excl = self.excluded.get(key, [])
-            reach = excluding(make_reachable(self.scene, obs.T_world_camera, observation=obs), obs.T_world_camera,
-                              excl, self.cfg)
+            reach = _reach(self.scene, self.pipe, obs, excl, self.cfg)
             t1 = time.perf_counter()
             try:
                 plan = plan_whole_object(self.pipe, obs, self.instruction, visible, c["object"], c["mask"],
