@@ -48,9 +48,14 @@ def test_every_option_has_a_doc(kind, name):
     assert list(opts) == [f.name for f in dataclasses.fields(registry.config_class(kind, name))]
     for opt in opts.values():
         assert opt.doc.strip(), f"{kind} {name}: option {opt.name} is undocumented"
-    if (kind, name) != ("grasp", "antipodal"):  # documented in AntipodalConfig's docstring
+    if (kind, name) != ("grasp", "antipodal"):
         comments = _field_comments(registry.config_class(kind, name))
         assert set(comments) == set(opts), f"{kind} {name}: fields without a #: comment"
+    else:  # documented in AntipodalConfig's docstring: each field by its own ``name:`` entry
+        from affordgrasp.options import _docs
+
+        own = _docs(registry.config_class(kind, name).__doc__)
+        assert not [n for n in opts if n not in own], "antipodal options without their own docstring entry"
 
 
 def test_every_pipeline_option_has_a_doc():

@@ -32,3 +32,16 @@ def test_demo_runs_offline_and_writes_pictures(tmp_path, capsys):
 def test_demo_bad_instruction(capsys):
     assert main(["demo", "--instruction", "   "]) == 2
     assert capsys.readouterr().err.startswith("error:")
+
+
+def test_demo_exit_code_follows_the_outcome(tmp_path, capsys):
+    """0 only when the executed grasp succeeded, 1 when it failed (a knife in clutter whose grasp
+    slipped at the time of writing), outcome.json either way."""
+    out = tmp_path / "knife"
+    rc = main(["demo", "--out", str(out), "--instruction", "cut the bread", "--setting", "clutter", "--seed", "2",
+               "--no-gif"])
+    text = capsys.readouterr().out
+    doc = json.loads((out / "outcome.json").read_text())
+    success = doc["outcome"]["success"] if "outcome" in doc else doc["success"]
+    assert rc == (0 if success else 1), text
+    assert ("outcome: SUCCESS" in text) == success or "no grasp" in text

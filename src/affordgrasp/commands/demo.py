@@ -145,8 +145,8 @@ def _observe_and_plan(d: _Demo) -> int:
 def _execute(d: _Demo, record: dict[str, Any], result, paths: dict, timings: dict[str, float]) -> int:
     """Print the chosen grasp, execute it on the simulated robot (the episode's
     :func:`~affordgrasp.bench.episode.execute_and_record`, recording execution.gif unless
-    ``--no-gif``), print the outcome and the timings, write outcome.json. Returns 0 once executed,
-    whatever the outcome."""
+    ``--no-gif``), print the outcome and the timings, write outcome.json. Returns 0 when the grasp
+    succeeded, 1 when it failed (as the multi-action demo does)."""
     from ..bench.episode import execute_and_record
     from ..viz import write_gif
 
@@ -175,7 +175,7 @@ def _execute(d: _Demo, record: dict[str, Any], result, paths: dict, timings: dic
     print("wrote: " + ", ".join(str(p) for p in paths.values()) + f", {out / 'outcome.json'}")
     print(f"done in {time.perf_counter() - d.t_start:.1f} s (backends: reasoner={cfg.reasoner}, "
           f"grounder=oracle (simulator ground truth), grasp={cfg.grasp}, selector={cfg.selector})")
-    return 0
+    return 0 if outcome.success else 1
 
 
 def _gif_recorder(scene, robot):

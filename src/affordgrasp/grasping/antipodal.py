@@ -80,16 +80,19 @@ class AntipodalConfig:
     side_elevations_deg: downward tilts of the side approaches (0 = horizontal).
     side_probe_azimuths: with a reachability callback, the side approaches are those of this many
         evenly spaced directions whose probe grasp is reachable (see :func:`side_directions`; 0 = always
-        ``side_azimuths`` all round). side_probe_elevation_deg: the probes' downward tilt (degrees).
+        ``side_azimuths`` all round).
+    side_probe_elevation_deg: the probes' downward tilt (degrees).
     side_trigger: part-axis frames, then side approaches, are tried only when fewer grasps than this
         survive the sources before them.
     rescue_azimuths: with a reachability callback, when every source left no reachable grasp: side
         approaches from this many horizontal directions all round at each of
-        ``rescue_elevations_deg`` (degrees, downward tilts), and every collision-free one checked for
-        reachability (best score first, at most ``rescue_ik_checks``) *before* the non-maximum
-        suppression, so that the suppression cannot keep an unreachable grasp over a reachable
-        neighbour (a stem boxed in by neighbours leaves gaps only a fine sampling finds, at
+        ``rescue_elevations_deg``, and the collision-free ones checked for reachability *before* the
+        non-maximum suppression, so that the suppression cannot keep an unreachable grasp over a
+        reachable neighbour (a stem boxed in by neighbours leaves gaps only a fine sampling finds, at
         elevations the single probe elevation misses). 0 = no rescue (the default; ``ours`` turns it on).
+    rescue_elevations_deg: the rescue's downward tilts of the side approaches (degrees).
+    rescue_ik_checks: the rescue checks at most this many collision-free candidates for reachability
+        (the best of each approach direction first, then by score).
     axis_samples: part-axis frames (for parts seen from one side, such as a handle lying on the
         table): stations along the part's long axis (principal axis of its points in the
         horizontal plane), fingers closing across it, centred on the part's cross-section.
@@ -134,9 +137,10 @@ class AntipodalConfig:
     nms_dist_m / nms_angle_deg: non-maximum suppression radius (centre) and angle (approach).
     enclosure_part_max_m: a part whose points lie below this height above the table (90th percentile)
         lies on the table, and the fingers are expected to reach down around it: candidates on it are
-        judged by the share of its cross-section they enclose (see :func:`collision.enclosure_fraction`;
-        the part's points above the table's least band, ``enclosure_beyond_m`` past the fingertips).
+        judged by the share of its cross-section they enclose (see :func:`collision.enclosure_fraction`).
         Taller parts (a standing box, a mug's handle) are not judged so. 0 turns the test off.
+    enclosure_beyond_m: the enclosure test counts the part's points above the table's least band
+        up to this far past the fingertips (metres).
     enclosure_floor / enclosure_full: a candidate enclosing ``enclosure_floor`` or less of such a part
         is rejected (its fingertips stop on the top of the part - on the noisy top surface of a depth
         camera: 0.1-0.55, the noise above the part counting as enclosed - and it slips); above, the
