@@ -124,6 +124,7 @@ class _Scored:
     phrase: str          # the best-matching use phrase
     mentioned: bool      # the instruction names the object
     kind: KindMatch | None = None  # for an unknown label: its kind of object, if any
+    bonus: float = 0.0   # the mention or word bonus included in ``score``
 
 
 @dataclass(frozen=True)
@@ -155,10 +156,19 @@ class KnowledgeReasonerConfig:
     use_weight: float = 0.5
     #: a kind's name score is the mean similarity of the label to its ``name_k`` closest example or
     #: category names (count, at least 1; 1: the closest alone)
-    name_k: int = 1
+    name_k: int = 3
     #: only the kinds whose name score is within this of the best compete on the instruction's use
     #: frames (cosine units in [0, 2]; 0: the closest names decide; 2: every kind competes)
-    use_margin: float = 2.0
+    use_margin: float = 0.1
+    #: the same margin when an unknown label's kind supplies the use frames its *object score* is
+    #: computed on: the instruction may pick the part among the kinds the name allows, but it should
+    #: not make any label fit by lending it the frames of whatever kind matches the instruction
+    #: ("cut wood with a sponge"); cosine units in [0, 2]
+    score_margin: float = 0.1
+    #: added to a candidate's score, times the share of its label's content words that the
+    #: instruction names in another form of the same word or as part of a compound ("water" ->
+    #: watering can, "brush my teeth" -> toothbrush, "play tennis" -> tennis racket); in [0, 2]
+    word_bonus: float = 0.15
 
     def __post_init__(self) -> None:
         if not 0.0 <= float(self.mention_bonus) <= 2.0:
@@ -175,6 +185,10 @@ class KnowledgeReasonerConfig:
             raise InputError(f"name_k must be at least 1, got {self.name_k}")
         if not 0.0 <= float(self.use_margin) <= 2.0:
             raise InputError(f"use_margin must be in [0, 2], got {self.use_margin}")
+        if not 0.0 <= float(self.score_margin) <= 2.0:
+            raise InputError(f"score_margin must be in [0, 2], got {self.score_margin}")
+        if not 0.0 <= float(self.word_bonus) <= 2.0:
+            raise InputError(f"word_bonus must be in [0, 2], got {self.word_bonus}")
 
 
 class KnowledgeReasoner:
@@ -192,6 +206,8 @@ class KnowledgeReasoner:
         self.use_weight = float(cfg.use_weight)
         self.name_k = int(cfg.name_k)
         self.use_margin = float(cfg.use_margin)
+        self.score_margin = float(cfg.score_margin)
+        self.word_bonus = float(cfg.word_bonus)
         self.model_path = cfg.model_path
         self.device = cfg.device
         self.mention_bonus = float(cfg.mention_bonus)
@@ -281,13 +297,14 @@ class KnowledgeReasoner:
         names = set(c.names())
         return t not in names and not any(f in names for f in singular_forms(t))
 
-    def kind_of(self, label: str, q: np.ndarray | None = None) -> KindMatch | None:
+    def kind_of(self, label: str, q: np.ndarray | None = None, margin: float | None = None) -> KindMatch | None:
         """The kind of object of a label outside the knowledge base. Each kind scores the cosine
         similarity of the label to the closest of its example or category names (a compound also
         by its head noun, see ``head_weight``) plus, given the instruction's embedding ``q``,
         ``use_weight`` times the similarity of the instruction to the kind's use frames filled
         with the label ("fix something with a power drill"). The best kind wins when its name
-        similarity reaches ``kind_threshold``; otherwise None."""
+        similarity reaches ``kind_threshold``; otherwise None. ``margin`` (default ``use_margin``):
+        how far below the closest kind's name score a kind may be and still compete on the frames."""
         t = normalise_label(label)
         if not t:
             return None
@@ -314,9 +331,10 @@ class KnowledgeReasoner:
         if not by_name:
             return None
         top = max(n for n, _, _ in by_name)
+        margin = self.use_margin if margin is None else float(margin)
         best: tuple[float, int, float] | None = None  # (score, row, use similarity)
         for name_score, row, kind in by_name:
-            if name_score < top - self.use_margin:  # the instruction only chooses among close names
+            if name_score < top - margin:  # the instruction only chooses among close names
                 continue
             use = 0.0
             if q is not None and self.use_weight > 0 and kind.frames:
@@ -372,16 +390,22 @@ class KnowledgeReasoner:
             kind = None
         else:
             t = normalise_label(label)
-            kind = self.kind_of(label, q)
-            phrases = [t, f"use the {t}"] + ([f.replace("{name}", t) for f in kind.kind.frames] if kind else [])
+            kind = self.kind_of(label, q)  # the part: the instruction may choose among the kinds of close names
+            # the uses the object is scored on: the kinds its name allows, so that the instruction cannot
+            # make an unrelated label fit by lending it the frames of whatever kind it matches
+            frames_of = self.kind_of(label, q, margin=self.score_margin) if self.score_margin != self.use_margin \
+                else kind
+            phrases = [t, f"use the {t}"] + ([f.replace("{name}", t) for f in frames_of.kind.frames] if frames_of
+                                              else [])
             phrases = list(dict.fromkeys(phrases))
             sims = self._text_embeddings(phrases) @ q
             names = {t}
         j = int(np.argmax(sims))
         mentioned = any(_mentions(q_words, n.split()) for n in names if n)
         sim = float(sims[j])
-        return _Scored(label, cat_name, sim + (self.mention_bonus if mentioned else 0.0), sim, phrases[j], mentioned,
-                       kind)
+        bonus = self.mention_bonus if mentioned else self.word_bonus * _word_share(
+            q_words, [normalise_label(label)] + ([cat_name] if cat_name else []))
+        return _Scored(label, cat_name, sim + bonus, sim, phrases[j], mentioned, kind, bonus)
 
     def _answer(self, instruction: str, q_words: list[str], best: _Scored, runner_up: _Scored | None,
                 n_candidates: int) -> Affordance:
@@ -454,6 +478,56 @@ def _mentions(words: list[str], seq: list[str]) -> bool:
                 continue
         return True
     return False
+
+
+# words of an instruction that say nothing about the object: requests, pronouns, function words
+_PLAIN_WORDS = frozenset("""a an the this that these those some any my your our his her their its it me i we you
+us him them to of in on at for from with into onto off up down out over by and or but so if then than is are was be
+been am do does did have has had will would could should can can't want need like would please let let's lets get
+give bring fetch grab take put make help use just now also very too again there here what which where something
+anything thing things one all some more little bit""".split())
+_PRONOUNS = frozenset({"me", "us", "him", "her", "them", "it", "over"})
+_SUFFIXES = ("ings", "ing", "ers", "er", "ies", "es", "ed", "s")
+
+
+def _forms(word: str) -> set[str]:
+    """The word and its stem with one inflection or agent suffix removed ("watering" -> water, "dryer" ->
+    dry, "stapler"/"staple" -> stapl, "rolling" -> roll); a final "e" and a doubled consonant dropped."""
+    out = {word}
+    for suf in _SUFFIXES:
+        if word.endswith(suf) and len(word) - len(suf) >= 3:
+            stem = word[:-len(suf)] + ("y" if suf == "ies" else "")
+            if len(stem) > 3 and stem[-1] == stem[-2] and stem[-1] not in "aeiouls":
+                stem = stem[:-1]
+            out.add(stem)
+            break
+    return {w[:-1] if w.endswith("e") and len(w) > 3 else w for w in out}
+
+
+def _word_share(q_words: list[str], labels: list[str]) -> float:
+    """The largest share, over ``labels``, of a label's content words that the instruction names: in
+    another form of the word ("water" / "watering") or as the start or end of a compound ("brush" /
+    "toothbrush", "hair" / "hairdryer", 4 letters at least). "hand" followed by a pronoun is a verb."""
+    content: list[set[str]] = []
+    for i, w in enumerate(q_words):
+        if w in _PLAIN_WORDS or (w == "hand" and i + 1 < len(q_words) and q_words[i + 1] in _PRONOUNS):
+            continue
+        content.append(_forms(w))
+    best = 0.0
+    for label in labels:
+        words = [w for w in label.split() if w not in _PLAIN_WORDS]
+        if not words:
+            continue
+        hit = 0
+        for w in words:
+            lf = _forms(w)
+            hit += any(lf & qf or any(len(f) >= 4 and len(w) > len(f) and (w.startswith(f) or w.endswith(f))
+                                      for f in qf) or any(len(f) >= 4 and max(map(len, qf)) > len(f) and
+                                                          any(g.startswith(f) or g.endswith(f) for g in qf)
+                                                          for f in lf)
+                       for qf in content)
+        best = max(best, hit / len(words))
+    return best
 
 
 def _named_part(cat: Category, q_words: list[str]) -> str | None:
