@@ -414,6 +414,8 @@ class KnowledgeReasoner:
                    + f", best of {n_candidates} candidate(s) with score {best.score:.2f}")
         if best.mentioned:
             why_obj += " including a bonus because the instruction names it"
+        elif best.bonus > 0:
+            why_obj += f" including a bonus of {best.bonus:.2f} because the instruction names words of its label"
         if runner_up is not None:
             why_obj += f"; next best '{runner_up.label}' {runner_up.score:.2f} ('{runner_up.phrase}')"
         if best.category is None:
