@@ -123,3 +123,18 @@ def test_word_bonus_is_explained(reasoner):
     plain = KnowledgeReasoner(word_bonus=0.0).reason("water the seedlings on the windowsill",
                                                      candidates=["watering can", "bowl", "scissors"])
     assert "names words of its label" not in plain.reasoning
+
+
+def test_action_verb():
+    from affordgrasp.reasoning.kb import words_of
+    from affordgrasp.reasoning.knowledge import _action_verb
+
+    verb = lambda q: _action_verb(words_of(q))  # noqa: E731
+    assert verb("wash the greasy plates") == "wash"
+    assert verb("I want to play tennis this afternoon") == "play"
+    assert verb("let's clink glasses") == "clink" and verb("let me stir the risotto") == "stir"
+    assert verb("my hair is soaking wet") is None and verb("I am thirsty") is None
+    with pytest.raises(InputError, match="verb_weight"):
+        from affordgrasp.reasoning.knowledge import KnowledgeReasoner
+
+        KnowledgeReasoner(verb_weight=2)

@@ -169,6 +169,9 @@ class KnowledgeReasonerConfig:
     #: instruction names in another form of the same word or as part of a compound ("water" ->
     #: watering can, "brush my teeth" -> toothbrush, "play tennis" -> tennis racket); in [0, 2]
     word_bonus: float = 0.15
+    #: weight in [0, 1] of the agreement of a use phrase's verb with the instruction's action verb in
+    #: that phrase's match (0: the sentence embeddings alone)
+    verb_weight: float = 0.25
 
     def __post_init__(self) -> None:
         if not 0.0 <= float(self.mention_bonus) <= 2.0:
@@ -187,6 +190,8 @@ class KnowledgeReasonerConfig:
             raise InputError(f"use_margin must be in [0, 2], got {self.use_margin}")
         if not 0.0 <= float(self.score_margin) <= 2.0:
             raise InputError(f"score_margin must be in [0, 2], got {self.score_margin}")
+        if not 0.0 <= float(self.verb_weight) <= 1.0:
+            raise InputError(f"verb_weight must be in [0, 1], got {self.verb_weight}")
         if not 0.0 <= float(self.word_bonus) <= 2.0:
             raise InputError(f"word_bonus must be in [0, 2], got {self.word_bonus}")
 
@@ -208,6 +213,7 @@ class KnowledgeReasoner:
         self.use_margin = float(cfg.use_margin)
         self.score_margin = float(cfg.score_margin)
         self.word_bonus = float(cfg.word_bonus)
+        self.verb_weight = float(cfg.verb_weight)
         self.model_path = cfg.model_path
         self.device = cfg.device
         self.mention_bonus = float(cfg.mention_bonus)
@@ -400,12 +406,29 @@ class KnowledgeReasoner:
             phrases = list(dict.fromkeys(phrases))
             sims = self._text_embeddings(phrases) @ q
             names = {t}
-        j = int(np.argmax(sims))
+        fit = self._verb_agreement(q_words, phrases, sims)
+        j = int(np.argmax(fit))
         mentioned = any(_mentions(q_words, n.split()) for n in names if n)
-        sim = float(sims[j])
         bonus = self.mention_bonus if mentioned else self.word_bonus * _word_share(
             q_words, [normalise_label(label)] + ([cat_name] if cat_name else []))
-        return _Scored(label, cat_name, sim + bonus, sim, phrases[j], mentioned, kind, bonus)
+        return _Scored(label, cat_name, float(fit[j]) + bonus, float(sims[j]), phrases[j], mentioned, kind, bonus)
+
+    def _verb_agreement(self, q_words: list[str], phrases: list[str], sims: np.ndarray) -> np.ndarray:
+        """The phrases' similarities to the instruction, each mixed (``verb_weight``) with the similarity
+        of its verb (its first word) to the instruction's action verb, when both have one: a sentence
+        embedding weighs the nouns heavily, so "wash the greasy plates" is close to "unscrew a plate";
+        the verbs (wash / unscrew) tell the action apart. Phrases without a verb keep their similarity."""
+        verb = _action_verb(q_words) if self.verb_weight > 0 else None
+        if verb is None:
+            return sims
+        heads = [w[0] if w and w[0] not in _NOT_VERBS else None for w in (words_of(p) for p in phrases)]
+        known = [h for h in dict.fromkeys(heads) if h]
+        if not known:
+            return sims
+        emb = self._text_embeddings([verb] + known)
+        vs = dict(zip(known, (emb[1:] @ emb[0]).tolist()))
+        return np.array([(1.0 - self.verb_weight) * s + self.verb_weight * vs[h] if h else s
+                         for s, h in zip(sims.tolist(), heads)], dtype=np.float32)
 
     def _answer(self, instruction: str, q_words: list[str], best: _Scored, runner_up: _Scored | None,
                 n_candidates: int) -> Affordance:
@@ -490,6 +513,31 @@ give bring fetch grab take put make help use just now also very too again there 
 anything thing things one all some more little bit""".split())
 _PRONOUNS = frozenset({"me", "us", "him", "her", "them", "it", "over"})
 _SUFFIXES = ("ings", "ing", "ers", "er", "ies", "es", "ed", "s")
+
+
+# first words of a use phrase that are no verb ("a job for a {name}")
+_NOT_VERBS = frozenset({"a", "an", "the", "some", "my", "your", "for", "with", "to", "of", "in", "on"})
+_SUBJECTS = frozenset({"i", "i'm", "i'd", "i've", "i'll", "we", "we're", "we'd", "you", "my", "our", "it", "it's",
+                       "this", "that", "these", "those", "the", "there", "there's", "he", "she", "they", "can",
+                       "could", "would", "will", "please", "let's", "lets", "let", "time", "is", "are", "a", "an"})
+
+
+def _action_verb(q_words: list[str]) -> str | None:
+    """The instruction's action verb: its first word when it is an imperative ("wash the plates"),
+    after "let's" / "let me", else the word after the first "to" ("I want to play tennis", "I have to
+    walk"); None when neither
+    ("my hair is wet")."""
+    words = [w for w in q_words if w != "please"]
+    if words[:1] in (["let's"], ["lets"]):  # "let's clink glasses", "let me stir the risotto"
+        words = words[1:]
+    elif words[:2] in (["let", "me"], ["let", "us"]):
+        words = words[2:]
+    if words and words[0] not in _SUBJECTS and words[0] not in _PLAIN_WORDS - {"put", "take", "make", "get"}:
+        return words[0]
+    for i, w in enumerate(words[:-1]):
+        if w == "to" and words[i + 1] not in _NOT_VERBS and words[i + 1] not in _SUBJECTS:
+            return words[i + 1]
+    return None
 
 
 def _forms(word: str) -> set[str]:
