@@ -20,6 +20,15 @@ reasoning names the example or category and the kind it relied on. Below
 ``kind_threshold`` no kind applies and the part is "body". A compound label whose head
 names a generic shape category of the knowledge base ("watering can", "tool box": can, box)
 names an object of its own and is treated as unknown; aliases ("tin can") stay the category.
+
+Three corrections to the plain cosine similarity: a kind's name score is the mean of its
+``name_k`` closest names, and only kinds whose name score is close to the best (``use_margin``,
+``score_margin``) may lend an unknown label their use frames, so the instruction cannot make an
+unrelated label fit ("cut wood with a sponge"); a label whose words the instruction names in
+another form or inside a compound gets ``word_bonus`` ("water the plants" -> watering can, "brush
+my teeth" -> toothbrush); and each use phrase's match mixes in (``verb_weight``) how close its verb
+is to the instruction's action verb, since the sentence embedding weighs the nouns ("wash the
+plates" is not "unscrew a plate").
 """
 
 from __future__ import annotations
