@@ -134,6 +134,7 @@ def test_action_verb():
     assert verb("I want to play tennis this afternoon") == "play"
     assert verb("let's clink glasses") == "clink" and verb("let me stir the risotto") == "stir"
     assert verb("my hair is soaking wet") is None and verb("I am thirsty") is None
+    assert verb("put the tulips in water") is None and verb("hand me the knife") is None  # light verbs
     with pytest.raises(InputError, match="verb_weight"):
         from affordgrasp.reasoning.knowledge import KnowledgeReasoner
 

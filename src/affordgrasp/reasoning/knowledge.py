@@ -180,7 +180,7 @@ class KnowledgeReasonerConfig:
     word_bonus: float = 0.15
     #: weight in [0, 1] of the agreement of a use phrase's verb with the instruction's action verb in
     #: that phrase's match (0: the sentence embeddings alone)
-    verb_weight: float = 0.25
+    verb_weight: float = 0.35
 
     def __post_init__(self) -> None:
         if not 0.0 <= float(self.mention_bonus) <= 2.0:
@@ -430,7 +430,8 @@ class KnowledgeReasoner:
         verb = _action_verb(q_words) if self.verb_weight > 0 else None
         if verb is None:
             return sims
-        heads = [w[0] if w and w[0] not in _NOT_VERBS else None for w in (words_of(p) for p in phrases)]
+        heads = [w[0] if w and w[0] not in _NOT_VERBS and w[0] not in _LIGHT_VERBS else None
+                 for w in (words_of(p) for p in phrases)]
         known = [h for h in dict.fromkeys(heads) if h]
         if not known:
             return sims
@@ -524,6 +525,10 @@ _PRONOUNS = frozenset({"me", "us", "him", "her", "them", "it", "over"})
 _SUFFIXES = ("ings", "ing", "ers", "er", "ies", "es", "ed", "s")
 
 
+# verbs that say little about the action by themselves ("put things away", "use the {name}"): they take
+# no part in the verb agreement
+_LIGHT_VERBS = frozenset({"put", "take", "get", "make", "use", "give", "have", "do", "bring", "keep", "go", "let",
+                          "hand", "pass", "fetch", "grab", "need", "want"})
 # first words of a use phrase that are no verb ("a job for a {name}")
 _NOT_VERBS = frozenset({"a", "an", "the", "some", "my", "your", "for", "with", "to", "of", "in", "on"})
 _SUBJECTS = frozenset({"i", "i'm", "i'd", "i've", "i'll", "we", "we're", "we'd", "you", "my", "our", "it", "it's",
@@ -534,19 +539,19 @@ _SUBJECTS = frozenset({"i", "i'm", "i'd", "i've", "i'll", "we", "we're", "we'd",
 def _action_verb(q_words: list[str]) -> str | None:
     """The instruction's action verb: its first word when it is an imperative ("wash the plates"),
     after "let's" / "let me", else the word after the first "to" ("I want to play tennis", "I have to
-    walk"); None when neither
+    walk"); None when neither or when it is a light verb ("put", "take": they say little by themselves)
     ("my hair is wet")."""
     words = [w for w in q_words if w != "please"]
     if words[:1] in (["let's"], ["lets"]):  # "let's clink glasses", "let me stir the risotto"
         words = words[1:]
     elif words[:2] in (["let", "me"], ["let", "us"]):
         words = words[2:]
-    if words and words[0] not in _SUBJECTS and words[0] not in _PLAIN_WORDS - {"put", "take", "make", "get"}:
-        return words[0]
-    for i, w in enumerate(words[:-1]):
-        if w == "to" and words[i + 1] not in _NOT_VERBS and words[i + 1] not in _SUBJECTS:
-            return words[i + 1]
-    return None
+    if words and words[0] not in _SUBJECTS and words[0] not in _PLAIN_WORDS - _LIGHT_VERBS:
+        verb = words[0]
+    else:
+        verb = next((words[i + 1] for i, w in enumerate(words[:-1])
+                     if w == "to" and words[i + 1] not in _NOT_VERBS and words[i + 1] not in _SUBJECTS), None)
+    return None if verb in _LIGHT_VERBS else verb
 
 
 def _forms(word: str) -> set[str]:
