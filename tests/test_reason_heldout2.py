@@ -115,6 +115,6 @@ def test_heldout2_accuracy(reasoner):
     rows = _rows()
     ok, ok_obj = accuracy(reasoner, rows)
     # measured 94/111 object+part and 101/111 object at the end of issue 14's work (92/111 and 100/111
-    # before it); 99/111 and 105/111 with the kind margins, word bonus and verb agreement (the set was
+    # before it); 100/111 and 105/111 with the kind margins, word bonus and verb agreement (the set was
     # development data for those); a guard against regressions, not a target
     assert ok >= 96, f"object+part {ok}/{len(rows)}, object {ok_obj}/{len(rows)}"
