@@ -38,6 +38,7 @@ def _grounder(labels: np.ndarray) -> L.LearnedGrounder:
     g = L.LearnedGrounder.__new__(L.LearnedGrounder)
     g.net, g.checkpoint, g.weights = _FixedNet(labels), {}, "test"
     g.downsample, g.threads, g._cache = 2, None, None
+    g.config = L.LearnedGrounderConfig()
     return g
 
 
@@ -65,6 +66,25 @@ def test_grounder_masks_have_the_frame_shape_and_carry_confidence():
     assert 0.99 < res.scores["object"] <= 1.0 and 0.99 < res.scores["part"] <= 1.0
     assert res.scores["part_pixels"] == res.part_mask.sum()
     assert sorted(g.labels(obs)) == ["box", "cup"]
+
+
+def test_labels_list_a_second_guess_that_holds_a_fair_share_of_an_object():
+    """A cup whose pixels are 60 % taken for a mug: listed as mug and cup (and groundable as cup);
+    with ``label_share`` 1.0 only the majority, mug."""
+    lab = np.zeros((24, 32), dtype=np.int64)
+    lab[4:14, 4:10] = CLASS_INDEX[("mug", "body")]
+    lab[4:14, 10:14] = CLASS_INDEX[("cup", "body")]
+    depth = np.full((48, 64), 0.9, dtype=np.float32)
+    depth[8:28, 8:28] = 0.8
+    g = _grounder(lab)
+    obs = _obs(depth=depth)
+    assert g.labels(obs) == ["cup", "mug"]
+    assert g.ground(obs, Affordance("drink", "cup", "body", "grasp")).object_mask.any()
+    g.config = L.LearnedGrounderConfig(label_share=1.0)
+    g._cache = None
+    assert g.labels(obs) == ["mug"]
+    with pytest.raises(InputError):
+        L.LearnedGrounderConfig(label_share=0.0)
 
 
 def test_grounder_raises_when_the_category_is_absent_or_unknown():

@@ -353,6 +353,15 @@ class LearnedGrounderConfig:
     weights: str | Path | None = None
     #: torch intra-op threads of the forward pass (count; None: leave torch's setting)
     threads: int | None = None
+    #: :meth:`LearnedGrounder.labels` also lists a category that holds at least this share of some
+    #: object's pixels without being its majority (what a detector's second guess hands the
+    #: reasoner: a cup half taken for a mug is listed as both, and ``ground`` finds it by that
+    #: share); 1.0 = the majority category of each object only
+    label_share: float = SECONDARY_SHARE
+
+    def __post_init__(self) -> None:
+        if not 0.0 < float(self.label_share) <= 1.0:
+            raise InputError(f"label_share must be in (0, 1], got {self.label_share}")
 
 
 class LearnedGrounder:
@@ -413,8 +422,14 @@ class LearnedGrounder:
         return self.probabilities(observation)[2]
 
     def labels(self, observation: Observation) -> list[str]:
-        """Sorted distinct categories found in the frame (what a detector hands the reasoner)."""
-        return sorted({o.category for o in self.perceive(observation)})
+        """Sorted distinct categories found in the frame (what a detector hands the reasoner): each
+        object's majority category, and any other holding ``label_share`` of an object's pixels."""
+        objects = self.perceive(observation)
+        share = float(self.config.label_share)
+        found = {o.category for o in objects}
+        if share < 1.0:
+            found |= {c for o in objects for c, v in o.shares.items() if v >= share and c in OBJECT_CATEGORIES}
+        return sorted(found)
 
     # ------------------------------------------------------------------ grounding
     def ground(self, observation: Observation, affordance: Affordance,
@@ -430,7 +445,8 @@ class LearnedGrounder:
         matches = [o for o in objects if o.category == want]
         secondary = False
         if not matches:  # an object mostly taken for another category but with a large share of this one
-            matches = [o for o in objects if o.shares.get(want, 0.0) >= SECONDARY_SHARE]
+            least = min(SECONDARY_SHARE, float(self.config.label_share))  # every label it lists can be grounded
+            matches = [o for o in objects if o.shares.get(want, 0.0) >= least]
             secondary = bool(matches)
         if not matches:
             seen = sorted({o.category for o in objects})
