@@ -21,12 +21,12 @@ from dataclasses import dataclass
 from typing import Any
 
 from .errors import ConfigError, InputError
+from .registry import STAGES as BACKEND_STAGES
 
 #: What ``--set`` may address: the four backend stages, and the pipeline's own options.
-STAGES: tuple[str, ...] = ("reasoner", "grounder", "grasp", "selector", "pipeline")
+STAGES: tuple[str, ...] = (*BACKEND_STAGES, "pipeline")
 #: PipelineConfig fields that are set by their own flags (backend names and per-stage options).
-_NOT_PIPELINE_OPTIONS = {"reasoner", "grounder", "grasp", "selector", "reasoner_options", "grounder_options",
-                         "grasp_options", "selector_options"}
+_NOT_PIPELINE_OPTIONS = {*BACKEND_STAGES, *(f"{s}_options" for s in BACKEND_STAGES)}
 
 
 @dataclass(frozen=True)
@@ -233,7 +233,7 @@ def pipeline_overrides(settings: dict[str, dict[str, Any]]) -> dict[str, Any]:
     """Checked settings as :meth:`PipelineConfig.for_method` keywords (``grasp_options`` etc. and
     the pipeline's own fields)."""
     kw: dict[str, Any] = {}
-    for stage in ("reasoner", "grounder", "grasp", "selector"):
+    for stage in BACKEND_STAGES:
         if settings.get(stage):
             kw[f"{stage}_options"] = dict(settings[stage])
     kw.update(settings.get("pipeline") or {})

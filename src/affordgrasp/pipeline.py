@@ -38,8 +38,7 @@ from .protocol import METHODS as PROTOCOL_METHODS
 from .types import GRIPPER_DEPTH_M, Affordance, Grasps, Grounding, Observation, transform_points
 
 CLOUD_SOURCES = ("part", "object", "scene")
-#: The stages whose backend is chosen by name (each with its ``<stage>_options``).
-STAGES = ("reasoner", "grounder", "grasp", "selector")
+STAGES = registry.STAGES
 
 #: The benchmark's methods (docs/PROTOCOL.md section 5) as pipeline presets.
 METHODS: dict[str, dict[str, Any]] = {

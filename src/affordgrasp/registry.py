@@ -42,6 +42,10 @@ BACKENDS: dict[str, dict[str, str]] = {
 }
 
 
+#: The stages whose backend is chosen by name, in pipeline order (each has ``<stage>_options``).
+STAGES: tuple[str, ...] = tuple(BACKENDS)
+
+
 def names(kind: str) -> list[str]:
     return sorted(BACKENDS[kind])
 

@@ -20,7 +20,7 @@ import numpy as np
 
 from ..errors import AffordGraspError
 from ..failures import Failure, of_error, recorded
-from ..pipeline import Pipeline, PipelineConfig
+from ..pipeline import STAGES, Pipeline, PipelineConfig
 
 _PIPELINES: dict[str, Pipeline] = {}
 
@@ -40,9 +40,9 @@ def episode_instruction(category: str, seed: int) -> dict[str, Any]:
 def _pipeline(method: str, backends: dict[str, str], options: dict[str, Any]) -> Pipeline:
     key = repr((method, sorted(backends.items()), sorted((k, repr(v)) for k, v in options.items())))
     if key not in _PIPELINES:
-        overrides = {k: backends.get(k) for k in ("reasoner", "grounder", "grasp", "selector")
+        overrides = {k: backends.get(k) for k in STAGES
                      if backends.get(k) and backends.get(k) != "none"}
-        for stage in ("reasoner", "grounder", "grasp", "selector"):  # `bench --set STAGE.KEY=VALUE`
+        for stage in STAGES:  # `bench --set STAGE.KEY=VALUE`
             if options.get(f"{stage}_options"):
                 overrides[f"{stage}_options"] = options[f"{stage}_options"]
         # any other PipelineConfig field (depth_cleaning, mask_snap_px, ...) for ablations

@@ -20,12 +20,13 @@ from typing import Any
 
 from .. import protocol as _protocol
 from ..errors import ConfigError, InputError
+from ..registry import STAGES as _STAGES
 
 #: Methods, settings and the paper's categories (as ``PAPER_OBJECTS``), in report order: see
 #: :mod:`affordgrasp.protocol`.
 METHODS, SETTINGS, PAPER_OBJECTS = _protocol.METHODS, _protocol.SETTINGS, _protocol.PAPER_CATEGORIES
 #: Stages whose backend an episode names; ``selector`` is optional (the method picks its own).
-BACKEND_STAGES: tuple[str, ...] = ("reasoner", "grounder", "grasp", "selector")
+BACKEND_STAGES: tuple[str, ...] = _STAGES
 #: Offline default backends (docs/PROTOCOL.md section 7): knowledge-base reasoner, oracle grounding, antipodal grasps.
 DEFAULT_BACKENDS: dict[str, str] = {"reasoner": "knowledge", "grounder": "oracle", "grasp": "antipodal"}
 #: Sensor of an episode spec that names none: records written before sensors existed saw perfect depth.

@@ -249,6 +249,16 @@ class AntipodalConfig:
                 raise ConfigError(f"antipodal: {name} must be > 0")
 
 
+def _hand_poses(R: np.ndarray, centres: np.ndarray) -> np.ndarray:
+    """(N, 4, 4) hand poses (camera frame) of the (N, 3, 3) frames with fingertip centres ``centres``:
+    the hand frame ``GRIPPER_DEPTH_M`` back along the approach."""
+    poses = np.zeros((len(R), 4, 4))
+    poses[:, :3, :3] = R
+    poses[:, :3, 3] = centres - GRIPPER_DEPTH_M * R[:, :, 2]
+    poses[:, 3, 3] = 1.0
+    return poses
+
+
 def _unit(v: np.ndarray) -> np.ndarray:
     return v / np.maximum(np.linalg.norm(v, axis=-1, keepdims=True), 1e-12)
 
@@ -375,6 +385,12 @@ def _side_frames_at(centres: np.ndarray, dirs: np.ndarray, g: np.ndarray, cfg: A
     return np.concatenate(R_out), np.concatenate(c_out)
 
 
+def azimuth_ring(g: np.ndarray, ref: np.ndarray, n: int) -> np.ndarray:
+    """(n, 3) evenly spaced horizontal directions (perpendicular to ``g``), the first ``ref``."""
+    ang = 2 * np.pi * np.arange(n) / n
+    return np.cos(ang)[:, None] * ref[None, :] + np.sin(ang)[:, None] * np.cross(g, ref)[None, :]
+
+
 def side_directions(reach, cfg: AntipodalConfig, g: np.ndarray, ref: np.ndarray,
                     centre: np.ndarray) -> np.ndarray:
     """(K, 3) horizontal approach directions of the side frames (camera frame, perpendicular to ``g``).
@@ -385,17 +401,11 @@ def side_directions(reach, cfg: AntipodalConfig, g: np.ndarray, ref: np.ndarray,
     closing horizontally) is reachable: the approaches come from the arm's reachable cone, sampled more
     finely there, instead of being sampled all round and filtered afterwards (all round when no probe
     is reachable)."""
-    ref2 = np.cross(g, ref)
-
-    def ring(n: int) -> np.ndarray:
-        ang = 2 * np.pi * np.arange(n) / n
-        return np.cos(ang)[:, None] * ref[None, :] + np.sin(ang)[:, None] * ref2[None, :]
-
-    default = ring(cfg.side_azimuths) if cfg.side_azimuths > 0 else np.zeros((0, 3))
+    default = azimuth_ring(g, ref, cfg.side_azimuths) if cfg.side_azimuths > 0 else np.zeros((0, 3))
     if reach is None or cfg.side_probe_azimuths <= 0 or len(default) == 0:
         return default
     e = np.deg2rad(cfg.side_probe_elevation_deg)
-    probes = ring(cfg.side_probe_azimuths)
+    probes = azimuth_ring(g, ref, cfg.side_probe_azimuths)
     z = np.cos(e) * probes + np.sin(e) * g[None, :]
     R = _frames(z, np.cross(g[None, :], probes))
     ok = []
@@ -573,9 +583,7 @@ class AntipodalGenerator:
         cfg = self.config
         rcfg = replace(cfg, side_elevations_deg=tuple(cfg.rescue_elevations_deg),
                        min_survivors=max(cfg.min_survivors, cfg.rescue_ik_checks))
-        ang = 2 * np.pi * np.arange(cfg.rescue_azimuths) / cfg.rescue_azimuths
-        ref2 = np.cross(pr.g, pr.ref)
-        dirs = np.cos(ang)[:, None] * pr.ref[None, :] + np.sin(ang)[:, None] * ref2[None, :]
+        dirs = azimuth_ring(pr.g, pr.ref, cfg.rescue_azimuths)
         R_s, c_s = side_frames(pr.p, pr.n_p, pr.g, dirs, rcfg)
         R_u, c_u = upright_axis_frames(pr.tgt, pr.g, rcfg, dirs)
         R4, c4 = np.concatenate([R_s, R_u]), np.concatenate([c_s, c_u])
@@ -885,10 +893,7 @@ class AntipodalGenerator:
         keep = self._nms(cen, z, score, cfg.nms_dist_m, np.cos(np.deg2rad(cfg.nms_angle_deg)), cfg.max_grasps)
         R, cen, width, score = R[keep], cen[keep], width[keep], score[keep]
         contacts = np.stack([c_neg[keep], c_pos[keep]], axis=1)
-        poses = np.zeros((len(keep), 4, 4))
-        poses[:, :3, :3] = R
-        poses[:, :3, 3] = cen - GRIPPER_DEPTH_M * R[:, :, 2]
-        poses[:, 3, 3] = 1.0
+        poses = _hand_poses(R, cen)
         out = self._reachable_best(Grasps(poses, width, score, contacts, "camera"), context, counts, t0)
         if len(out) == 0:
             return out
@@ -951,14 +956,8 @@ class AntipodalGenerator:
         lead = by_score[np.sort(first)]
         rest = np.setdiff1d(by_score, lead, assume_unique=True)
         order = np.concatenate([lead, rest[np.argsort(-score[rest], kind="stable")]])[:budget]
-        pose = np.eye(4)
-        ok = []
-        for k in order:
-            pose[:3, :3] = R[k]
-            pose[:3, 3] = cen[k] - GRIPPER_DEPTH_M * R[k][:, 2]
-            if reach(pose.copy()):
-                ok.append(int(k))
-        return np.asarray(ok, dtype=int)
+        poses = _hand_poses(R[order], cen[order])
+        return np.asarray([int(k) for k, T in zip(order, poses) if reach(T)], dtype=int)
 
     def _reachable_best(self, out: Grasps, context: GraspContext, counts: dict, t0: float) -> Grasps:
         """With a reachability callback: the best ``ik_checks`` by score, unreachable ones dropped.
