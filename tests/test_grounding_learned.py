@@ -87,6 +87,64 @@ def test_labels_list_a_second_guess_that_holds_a_fair_share_of_an_object():
         L.LearnedGrounderConfig(label_share=0.0)
 
 
+def test_the_region_keeps_the_asked_objects_pixels_when_a_neighbour_touches_it():
+    """A cup and a box at one depth, touching in the image: one connected component. Grounding the
+    cup keeps the cup's pixels only (the box's are never given to the cup's parts); with
+    ``region_min_prob`` 0 the whole component is the region, as before."""
+    lab = np.zeros((24, 32), dtype=np.int64)
+    lab[4:14, 4:12] = CLASS_INDEX[("cup", "body")]
+    lab[4:14, 12:28] = CLASS_INDEX[("box", "body")]  # the larger, so the component is taken for a box
+    depth = np.full((48, 64), 0.9, dtype=np.float32)
+    depth[8:28, 8:56] = 0.8
+    g = _grounder(lab)
+    obs = _obs(depth=depth)
+    assert g.labels(obs) == ["box", "cup"]  # the cup as the component's second guess (1/3 of it)
+    res = g.ground(obs, Affordance("drink", "cup", "body", "grasp"))
+    v, u = np.nonzero(res.object_mask)
+    assert u.max() < 25 and res.object_mask.sum() == pytest.approx(20 * 16, abs=40)
+    assert not (res.part_mask & ~res.object_mask).any() and res.part_mask.any()
+    assert res.scores["object"] > 0.99
+    g.config = L.LearnedGrounderConfig(region_min_prob=0.0)
+    whole = g.ground(obs, Affordance("drink", "cup", "body", "grasp")).object_mask
+    assert np.nonzero(whole)[1].max() > 50  # the box's pixels too
+    with pytest.raises(InputError):
+        L.LearnedGrounderConfig(region_min_prob=1.0)
+
+
+def test_a_small_object_joined_to_a_large_one_is_listed_by_its_piece():
+    """A spoon touching a box at one depth holds 160 of the component's 760 pixels (21 %, under
+    ``label_share``), in one piece: listed and grounded (its own pixels only) with the piece
+    test, not without it (``label_piece_px`` 0)."""
+    lab = np.zeros((48, 64), dtype=np.int64)
+    lab[10:30, 10:40] = CLASS_INDEX[("box", "body")]
+    lab[10:20, 40:56] = CLASS_INDEX[("spoon", "handle")]
+    depth = np.full((96, 128), 0.9, dtype=np.float32)
+    depth[20:60, 20:112] = 0.8
+    g = _grounder(lab)
+    obs = _obs(h=96, w=128, depth=depth)
+    assert g.labels(obs) == ["box", "spoon"]
+    res = g.ground(obs, Affordance("stir", "spoon", "handle", "grasp"))
+    assert res.part_mask.sum() == pytest.approx(20 * 32, abs=60) and np.nonzero(res.part_mask)[1].min() >= 78
+    g.config = L.LearnedGrounderConfig(label_piece_px=0)
+    assert g.labels(obs) == ["box"]
+    with pytest.raises(GroundingError, match="not in view"):
+        g.ground(obs, Affordance("stir", "spoon", "handle", "grasp"))
+    with pytest.raises(InputError):
+        L.LearnedGrounderConfig(label_piece_px=-1)
+
+
+def test_own_region_drops_stray_pixels_and_falls_back_to_the_mask():
+    mask = np.zeros((20, 20), dtype=bool)
+    mask[2:18, 2:18] = True
+    p = np.zeros((20, 20), dtype=np.float32)
+    p[2:10, 2:10] = 0.9  # 64 pixels of the asked category
+    p[15, 15] = 0.9  # one stray pixel
+    keep = L.own_region(mask, p, 0.25)
+    assert keep.sum() == 64 and not keep[15, 15]
+    assert (L.own_region(mask, np.zeros_like(p), 0.25) == mask).all()  # nothing of it: the mask
+    assert (L.own_region(mask, p, 0.0) == mask).all()
+
+
 def test_grounder_raises_when_the_category_is_absent_or_unknown():
     lab, depth = _cup_scene()
     g = _grounder(lab)

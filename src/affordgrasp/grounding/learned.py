@@ -55,6 +55,14 @@ SPLIT_SHARE: float | None = None
 SECONDARY_SHARE = 0.3
 #: Objects smaller than this on the working grid (pixels) are ignored.
 MIN_OBJECT_PX = 20
+#: Grounding keeps of the chosen object's region the pixels the network gives the asked category at
+#: least this probability (neighbours that a connected component joined to it have almost none).
+REGION_MIN_PROB = 0.25
+#: ... and, of those, the pieces of at least this many working-grid pixels (stray pixels elsewhere).
+REGION_MIN_PIECE_PX = 10
+#: A connected piece of another category this large (working-grid pixels) inside an object makes that
+#: category a second guess of the object, whatever its share (a spoon joined to a box it touches).
+LABEL_PIECE_PX = 150
 CHECKPOINT_FORMAT = "affordgrasp-part-segmenter"
 CHECKPOINT_VERSION = 1
 #: The weights shipped in the package.
@@ -209,6 +217,16 @@ class PerceivedObject:
     confidence: float
     #: share of the object's pixels whose most probable category is each category (the object's own included)
     shares: dict[str, float] = field(default_factory=dict)
+    #: for each other category with at least :data:`LABEL_PIECE_PX` pixels in the object, the size of
+    #: its largest 8-connected piece (working-grid pixels): a small object joined to a large
+    #: neighbour is such a piece
+    pieces: dict[str, int] = field(default_factory=dict)
+
+    def holds(self, category: str, share: float, piece_px: int) -> bool:
+        """Whether the object holds ``category`` as a second guess: at least ``share`` of its
+        pixels, or one connected piece of at least ``piece_px`` pixels (0: no piece test)."""
+        return (self.shares.get(category, 0.0) >= share
+                or (piece_px > 0 and self.pieces.get(category, 0) >= piece_px))
 
     @property
     def pixels(self) -> int:
@@ -280,12 +298,29 @@ def find_objects(probs: np.ndarray, depth: np.ndarray, split_share: float | None
         for c, m in parts.items():
             if m.sum() < MIN_OBJECT_PX:
                 continue
-            sh = np.bincount(best[m], minlength=len(OBJECT_CATEGORIES)) / m.sum()
+            n_c = np.bincount(best[m], minlength=len(OBJECT_CATEGORIES))
+            sh = n_c / m.sum()
             found.append(PerceivedObject(OBJECT_CATEGORIES[c], m, float(catp[..., 1 + c][m].mean()),
-                                         {OBJECT_CATEGORIES[i]: float(sh[i]) for i in np.nonzero(sh)[0]}))
+                                         {OBJECT_CATEGORIES[i]: float(sh[i]) for i in np.nonzero(sh)[0]},
+                                         _largest_pieces(m, best, n_c, c)))
     found = _merge_touching(found)
     found.sort(key=lambda o: -o.pixels)
     return found
+
+
+def _largest_pieces(mask: np.ndarray, best: np.ndarray, counts: np.ndarray, own: int) -> dict[str, int]:
+    """Largest 8-connected piece (pixels) of each category other than ``own`` that has at least
+    :data:`LABEL_PIECE_PX` pixels in ``mask`` (``best``: per-pixel category index, ``counts``: its
+    pixel counts in the mask)."""
+    from scipy import ndimage
+
+    out: dict[str, int] = {}
+    for c in np.nonzero(counts >= LABEL_PIECE_PX)[0]:
+        if c == own:
+            continue
+        lab, n = ndimage.label(mask & (best == c), structure=np.ones((3, 3), dtype=bool))
+        out[OBJECT_CATEGORIES[c]] = int(np.bincount(lab.ravel())[1:].max()) if n else 0
+    return out
 
 
 def _merge_touching(found: list[PerceivedObject]) -> list[PerceivedObject]:
@@ -314,8 +349,27 @@ def _merge_touching(found: list[PerceivedObject]) -> list[PerceivedObject]:
             conf = float(np.dot(n, [o.confidence for o in members]) / n.sum())
             shares = {c: float(sum(o.shares.get(c, 0.0) * k for o, k in zip(members, n)) / n.sum())
                       for c in {c for o in members for c in o.shares}}
-            out.append(PerceivedObject(cat, mask, conf, shares))
+            pieces = {c: max(o.pieces.get(c, 0) for o in members) for c in {c for o in members for c in o.pieces}}
+            out.append(PerceivedObject(cat, mask, conf, shares, pieces))
     return out
+
+
+def own_region(mask: np.ndarray, want_p: np.ndarray, min_prob: float,
+               min_piece_px: int = REGION_MIN_PIECE_PX) -> np.ndarray:
+    """The pixels of an object's ``mask`` (working grid) that belong to the asked category: those
+    whose probability ``want_p`` of it is at least ``min_prob``, in 8-connected pieces of at least
+    ``min_piece_px`` pixels. ``min_prob`` 0, or nothing left, gives ``mask`` unchanged."""
+    from scipy import ndimage
+
+    if min_prob <= 0.0:
+        return mask
+    keep = mask & (want_p >= min_prob)
+    pieces, n = ndimage.label(keep, structure=np.ones((3, 3), dtype=bool))
+    if n:
+        big = np.bincount(pieces.ravel(), minlength=n + 1) >= min_piece_px
+        big[0] = False
+        keep = big[pieces]
+    return keep if keep.any() else mask
 
 
 def _upsample(values: np.ndarray, shape: tuple[int, int], downsample: int) -> np.ndarray:
@@ -358,10 +412,22 @@ class LearnedGrounderConfig:
     #: reasoner: a cup half taken for a mug is listed as both, and ``ground`` finds it by that
     #: share); 1.0 = the majority category of each object only
     label_share: float = SECONDARY_SHARE
+    #: ... or that forms one connected piece of at least this many working-grid pixels inside an
+    #: object (a small object the components joined to a large neighbour; 0 = shares only)
+    label_piece_px: int = LABEL_PIECE_PX
+    #: the object's region is cut down to the pixels whose probability of the asked category is at
+    #: least this (0 = the whole connected component, as found): objects that touch in the image
+    #: form one component, and without the cut the part step hands the neighbour's pixels to the
+    #: asked object's parts
+    region_min_prob: float = REGION_MIN_PROB
 
     def __post_init__(self) -> None:
         if not 0.0 < float(self.label_share) <= 1.0:
             raise InputError(f"label_share must be in (0, 1], got {self.label_share}")
+        if int(self.label_piece_px) < 0:
+            raise InputError(f"label_piece_px must be >= 0, got {self.label_piece_px}")
+        if not 0.0 <= float(self.region_min_prob) < 1.0:
+            raise InputError(f"region_min_prob must be in [0, 1), got {self.region_min_prob}")
 
 
 class LearnedGrounder:
@@ -423,12 +489,13 @@ class LearnedGrounder:
 
     def labels(self, observation: Observation) -> list[str]:
         """Sorted distinct categories found in the frame (what a detector hands the reasoner): each
-        object's majority category, and any other holding ``label_share`` of an object's pixels."""
+        object's majority category, and any other holding ``label_share`` of an object's pixels or
+        a connected piece of ``label_piece_px`` pixels in it."""
         objects = self.perceive(observation)
-        share = float(self.config.label_share)
+        share, piece = float(self.config.label_share), int(self.config.label_piece_px)
         found = {o.category for o in objects}
-        if share < 1.0:
-            found |= {c for o in objects for c, v in o.shares.items() if v >= share and c in OBJECT_CATEGORIES}
+        found |= {c for o in objects for c in {*o.shares, *o.pieces}
+                  if c in OBJECT_CATEGORIES and o.holds(c, share, piece)}
         return sorted(found)
 
     # ------------------------------------------------------------------ grounding
@@ -446,29 +513,33 @@ class LearnedGrounder:
         secondary = False
         if not matches:  # an object mostly taken for another category but with a large share of this one
             least = min(SECONDARY_SHARE, float(self.config.label_share))  # every label it lists can be grounded
-            matches = [o for o in objects if o.shares.get(want, 0.0) >= least]
+            matches = [o for o in objects if o.holds(want, least, int(self.config.label_piece_px))]
             secondary = bool(matches)
         if not matches:
             seen = sorted({o.category for o in objects})
             raise GroundingError(f"object {affordance.object!r} is not in view; visible: "
                                  f"{', '.join(seen) if seen else '(nothing)'} (learned grounder)")
-        obj = max(matches, key=lambda o: o.pixels * (o.shares.get(want, 0.0) if secondary else o.confidence))
+        idx = [CLASSES.index((want, p)) for p in spec_of(want).parts]
+        want_p = probs[..., idx].sum(-1)
+        regions = [own_region(o.mask, want_p, float(self.config.region_min_prob)) for o in matches]
+        # the instance with the most of the asked category (its probability summed over the region)
+        k = max(range(len(matches)), key=lambda i: float(want_p[regions[i]].sum()))
+        obj, region = matches[k], regions[k]
         parts = list(spec_of(want).parts)
         want_part = normalise_label(affordance.part)
         by_norm = {normalise_label(p): p for p in parts}
         if want_part not in by_norm:
             raise PartGroundingError(f"object {want!r} has no part {affordance.part!r}; its parts: {', '.join(parts)}")
-        idx = [CLASSES.index((want, p)) for p in parts]
         pp = probs[..., idx]
         pp = pp / np.maximum(pp.sum(-1, keepdims=True), 1e-8)
         j = parts.index(by_norm[want_part])
-        part_w = obj.mask & (np.argmax(pp, axis=-1) == j)
+        part_w = region & (np.argmax(pp, axis=-1) == j)
         shape = observation.depth_m.shape
-        object_mask = _upsample_mask(obj.mask, shape, self.downsample)
+        object_mask = _upsample_mask(region, shape, self.downsample)
         # the part decided at full resolution from the upsampled part probabilities (thin parts keep their width)
         part_mask = object_mask & (np.argmax(_upsample(pp, shape, self.downsample), axis=-1) == j)
         part_score = float(pp[..., j][part_w].mean()) if part_w.any() else 0.0
-        confidence = float(probs[obj.mask][:, idx].sum(-1).mean())  # the asked category's probability
+        confidence = float(want_p[region].mean())  # the asked category's probability
         return Grounding(
             object_box_xyxy=Grounding.box_from_mask(object_mask),
             object_mask=object_mask,
