@@ -133,6 +133,24 @@ def test_a_small_object_joined_to_a_large_one_is_listed_by_its_piece():
         L.LearnedGrounderConfig(label_piece_px=-1)
 
 
+def test_a_part_not_seen_in_the_cut_region_is_sought_over_the_whole_instance():
+    """Scissors whose blades the network is sure are a knife's and whose rings it calls a knife's
+    handle with the knife's probability under the cut: grounding the knife's handle falls back to
+    the whole instance instead of finding no part."""
+    lab = np.zeros((24, 32), dtype=np.int64)
+    lab[4:14, 4:16] = CLASS_INDEX[("knife", "blade")]
+    lab[4:14, 16:22] = CLASS_INDEX[("knife", "handle")]
+    probs = np.eye(len(CLASSES), dtype=np.float32)[lab] * 20.0
+    probs[4:14, 16:22, CLASS_INDEX[("knife", "handle")]] = 1.0  # knife handle, but not sure of it
+    probs[4:14, 16:22, CLASS_INDEX[("scissors", "rings")]] = 4.0
+    g = _grounder(lab)
+    g.net.logits = torch.from_numpy(np.moveaxis(np.log(np.maximum(probs, 1e-3)), -1, 0))[None]
+    depth = np.full((48, 64), 0.9, dtype=np.float32)
+    depth[8:28, 8:44] = 0.8
+    res = g.ground(_obs(depth=depth), Affordance("cut", "knife", "handle", "grasp"))
+    assert res.part_mask.sum() > 100 and np.nonzero(res.part_mask)[1].min() >= 30
+
+
 def test_own_region_drops_stray_pixels_and_falls_back_to_the_mask():
     mask = np.zeros((20, 20), dtype=bool)
     mask[2:18, 2:18] = True

@@ -534,6 +534,11 @@ class LearnedGrounder:
         pp = pp / np.maximum(pp.sum(-1, keepdims=True), 1e-8)
         j = parts.index(by_norm[want_part])
         part_w = region & (np.argmax(pp, axis=-1) == j)
+        if not part_w.any() and region is not obj.mask:
+            # the part is not seen among the pixels sure of the category (scissors taken for a knife
+            # keep its blades only): the part step runs over the whole instance, as without the cut
+            region = obj.mask
+            part_w = region & (np.argmax(pp, axis=-1) == j)
         shape = observation.depth_m.shape
         object_mask = _upsample_mask(region, shape, self.downsample)
         # the part decided at full resolution from the upsampled part probabilities (thin parts keep their width)
