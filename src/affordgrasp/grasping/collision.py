@@ -78,29 +78,14 @@ class Reject(IntEnum):
     SHORT_OF_PART = 5  #: the fingertips stop short of a part lying on the table (enclosure test)
 
 
-def local_pairs(tree: cKDTree, pts: np.ndarray, R: np.ndarray, centres: np.ndarray,
-                 probe_z_m: float, radius_m: float, y_max: float, z_lo: float, z_hi: float,
-                 cell_m: float = 0.02):
-    """Scene points near each candidate, in that candidate's fingertip frame.
-
-    The points within ``radius_m`` of each candidate's probe (``centre + probe_z_m * approach``)
-    that lie in the slab |y| < ``y_max``, ``z_lo`` < z < ``z_hi`` of its fingertip frame (every
-    test of the callers needs both). Returns (cand (P,), idx (P,), local (P, 3)), grouped by
-    centre cell.
-
-    Candidates come in families around nearby centres (the approach angles about a pair's closing
-    axis, the closing angles and depths at a seed, the side azimuths): they are grouped by the
-    ``cell_m`` cube their probe falls in, the scene is queried and gathered once per group (the
-    points within ``radius_m`` + the group's spread of its mean probe hold every point within
-    ``radius_m`` of each member's probe) and a group is brought into its members' frames at once.
-    Every caller only counts or takes extremes per candidate, so the grouping (the order of the
-    pairs) does not matter; each pair's local coordinates are computed the same way whatever the
-    group.
-    """
-    C = len(centres)
-    empty = (np.zeros(0, np.int64), np.zeros(0, np.int64), np.zeros((0, 3)))
-    if C == 0:
-        return empty
+def _probe_groups(tree: cKDTree, R: np.ndarray, centres: np.ndarray, probe_z_m: float, radius_m: float,
+                  cell_m: float) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray] | None:
+    """The candidates grouped by the ``cell_m`` cube their probe falls in, and the scene points near
+    each group: (members (C,) candidate indices ordered by group, starts (G + 1,) their offsets,
+    idx the scene points of all groups, group after group, g_starts (G + 1,) their offsets), or None
+    when no point is near any group. A group's points are those within ``radius_m`` + the largest
+    distance of a probe from its group's mean probe of that mean: they hold every point within
+    ``radius_m`` of each member's probe."""
     probes = centres + probe_z_m * R[:, :, 2]
     key = np.floor(probes / cell_m).astype(np.int64)
     key -= key.min(axis=0)
@@ -119,39 +104,68 @@ def local_pairs(tree: cKDTree, pts: np.ndarray, R: np.ndarray, centres: np.ndarr
     pairs = cKDTree(mean).sparse_distance_matrix(tree, radius_m + spread + 1e-9,
                                                  output_type="ndarray")
     if len(pairs) == 0:
-        return empty
+        return None
     order = np.argsort(pairs["i"], kind="stable")
-    idx_all = pairs["j"][order].astype(np.int64)
+    idx = pairs["j"][order].astype(np.int64)
     g_starts = np.r_[0, np.cumsum(np.bincount(pairs["i"][order], minlength=n_groups))]
-    r2 = radius_m * radius_m
-    out_c, out_i, out_l = [], [], []
-    for g in range(n_groups):
-        a, b = g_starts[g], g_starts[g + 1]
-        if a == b:
-            continue
-        sel = idx_all[a:b]
-        ks = members[starts[g]:starts[g + 1]]
-        P, c, Rk = pts[sel], centres[ks], R[ks]
-        # (member, point) arrays; (p - c) . R[:, j] summed in the order x, y, z, as a per-pair
-        # product would: the same values to the last bit. y first: its slab keeps the fewest
-        d = [P[None, :, i] - c[:, None, i] for i in range(3)]
-        ly = d[0] * Rk[:, None, 0, 1] + d[1] * Rk[:, None, 1, 1] + d[2] * Rk[:, None, 2, 1]
-        flat = np.flatnonzero(np.abs(ly) < y_max)
-        if len(flat) == 0:
-            continue
-        k_i, n_i = np.divmod(flat, len(sel))
-        dk = [di.ravel().take(flat) for di in d]
-        lx, lz = (dk[0] * Rk[:, 0, j].take(k_i) + dk[1] * Rk[:, 1, j].take(k_i) + dk[2] * Rk[:, 2, j].take(k_i)
-                  for j in (0, 2))
-        ly = ly.ravel().take(flat)
-        keep = (lz > z_lo) & (lz < z_hi) & (lx ** 2 + ly ** 2 + (lz - probe_z_m) ** 2 <= r2)
-        if keep.any():
-            out_c.append(ks[k_i[keep]])
-            out_i.append(sel[n_i[keep]])
-            out_l.append(np.stack([lx[keep], ly[keep], lz[keep]], axis=1))
-    if not out_c:
+    return members, starts, idx, g_starts
+
+
+def local_pairs(tree: cKDTree, pts: np.ndarray, R: np.ndarray, centres: np.ndarray,
+                 probe_z_m: float, radius_m: float, y_max: float, z_lo: float, z_hi: float,
+                 cell_m: float = 0.02):
+    """Scene points near each candidate, in that candidate's fingertip frame.
+
+    The points within ``radius_m`` of each candidate's probe (``centre + probe_z_m * approach``)
+    that lie in the slab |y| < ``y_max``, ``z_lo`` < z < ``z_hi`` of its fingertip frame (every
+    test of the callers needs both). Returns (cand (P,), idx (P,), local (P, 3)), grouped by
+    centre cell.
+
+    Candidates come in families around nearby centres (the approach angles about a pair's closing
+    axis, the closing angles and depths at a seed, the side azimuths): they are grouped by the
+    ``cell_m`` cube their probe falls in and the scene is queried and gathered once per group (see
+    :func:`_probe_groups`). Every caller only counts or takes extremes per candidate, so the
+    grouping (the order of the pairs) does not matter; each pair's local coordinates are computed
+    the same way whatever the group: (p - c) . R[:, j] summed in the order x, y, z.
+    """
+    empty = (np.zeros(0, np.int64), np.zeros(0, np.int64), np.zeros((0, 3)))
+    if len(centres) == 0:
         return empty
-    return np.concatenate(out_c), np.concatenate(out_i), np.concatenate(out_l)
+    groups = _probe_groups(tree, R, centres, probe_z_m, radius_m, cell_m)
+    if groups is None:
+        return empty
+    members, starts, idx_all, g_starts = groups
+    Pt = np.ascontiguousarray(pts.T)
+    Ct = np.ascontiguousarray(centres.T)
+    # the thin y slab first, on every (member, point) pair of a group, by one product p . y_axis
+    # against c . y_axis +- (y_max + eps): its rounding differs from the exact local y by far less
+    # than eps, so it keeps every pair the exact test below keeps (and a few more, dropped there)
+    Ry = np.ascontiguousarray(R[:, :, 1])
+    cy = np.einsum("ij,ij->i", Ry, centres)
+    eps = 1e-9 + 1e-12 * (float(np.abs(Pt).max()) + float(np.abs(Ct).max())) * max(1.0, float(np.abs(Ry).max()))
+    lo, hi = cy - (y_max + eps), cy + (y_max + eps)
+    out_c, out_i = [], []
+    g_starts, starts = g_starts.tolist(), starts.tolist()
+    for g in range(len(starts) - 1):
+        if g_starts[g] == g_starts[g + 1]:
+            continue
+        sel = idx_all[g_starts[g]:g_starts[g + 1]]
+        ks = members[starts[g]:starts[g + 1]]
+        v = Ry[ks] @ Pt[:, sel]
+        flat = np.flatnonzero((v > lo[ks][:, None]) & (v < hi[ks][:, None]))
+        k_i, n_i = np.divmod(flat, len(sel))
+        out_c.append(ks.take(k_i))
+        out_i.append(sel.take(n_i))
+    cand, idx = np.concatenate(out_c), np.concatenate(out_i)
+    d = [Pt[i].take(idx) - Ct[i].take(cand) for i in range(3)]
+    lx, ly, lz = (d[0] * R[:, 0, j].take(cand) + d[1] * R[:, 1, j].take(cand) + d[2] * R[:, 2, j].take(cand)
+                  for j in range(3))
+    keep = np.flatnonzero((np.abs(ly) < y_max) & (lz > z_lo) & (lz < z_hi)
+                          & (lx ** 2 + ly ** 2 + (lz - probe_z_m) ** 2 <= radius_m * radius_m))
+    if len(keep) == 0:
+        return empty
+    # (3, P) rows, returned as its (P, 3) transpose: each coordinate a contiguous row
+    return cand.take(keep), idx.take(keep), np.stack([lx.take(keep), ly.take(keep), lz.take(keep)]).T
 
 
 def _first_contacts(C: int, cand: np.ndarray, idx: np.ndarray, x: np.ndarray, z: np.ndarray,
