@@ -231,6 +231,8 @@ class _ArmClearance:
         self.arm = tuple(robot.arm_joints)
         self.hulls: dict[int, np.ndarray | None] = {}  # link -> facet planes, looked up once per callback
         self.zero_dq = [[0.0]] * len(self.arm)
+        # the obstacles' x, y and z, each contiguous (the box test of a link compares them)
+        self.obst_xyz = () if obst is None else tuple(np.ascontiguousarray(obst[:, i]) for i in range(3))
 
     def __call__(self, q: np.ndarray, extra_links: tuple[int, ...] = ()) -> bool:
         """At joint angles ``q``: arm clear of the table, and ``check_links`` + ``extra_links``
@@ -266,8 +268,11 @@ class _ArmClearance:
         (or near its box, for a link without a hull) in the current state."""
         robot, client, obst, margin = self.robot, self.client, self.obst, self.obstacle_margin_m
         lo, hi = p.getAABB(robot.body_id, link, physicsClientId=client)
-        near = obst[np.all((obst >= np.asarray(lo) - margin)
-                           & (obst <= np.asarray(hi) + margin), axis=1)]
+        inside = None
+        for c, a, b in zip(self.obst_xyz, lo, hi):
+            in_c = (c >= a - margin) & (c <= b + margin)
+            inside = in_c if inside is None else inside & in_c
+        near = obst[inside]
         if len(near) == 0:
             return False
         if link not in self.hulls:
