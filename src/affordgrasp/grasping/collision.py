@@ -105,9 +105,11 @@ def _probe_groups(tree: cKDTree, R: np.ndarray, centres: np.ndarray, probe_z_m: 
                                                  output_type="ndarray")
     if len(pairs) == 0:
         return None
-    order = np.argsort(pairs["i"], kind="stable")
+    group = pairs["i"]
+    # the pairs group by group, each group's in their order: a stable sort, by radix on 16-bit keys
+    order = np.argsort(group.astype(np.uint16) if n_groups <= 1 << 16 else group, kind="stable")
     idx = pairs["j"][order].astype(np.int64)
-    g_starts = np.r_[0, np.cumsum(np.bincount(pairs["i"][order], minlength=n_groups))]
+    g_starts = np.r_[0, np.cumsum(np.bincount(group, minlength=n_groups))]
     return members, starts, idx, g_starts
 
 
@@ -158,7 +160,8 @@ def local_pairs(tree: cKDTree, pts: np.ndarray, R: np.ndarray, centres: np.ndarr
         out_i.append(sel.take(n_i))
     cand, idx = np.concatenate(out_c), np.concatenate(out_i)
     d = [Pt[i].take(idx) - Ct[i].take(cand) for i in range(3)]
-    lx, ly, lz = (d[0] * R[:, 0, j].take(cand) + d[1] * R[:, 1, j].take(cand) + d[2] * R[:, 2, j].take(cand)
+    Rt = np.ascontiguousarray(R.transpose(2, 1, 0))  # Rt[j, i] = R[:, i, j], contiguous
+    lx, ly, lz = (d[0] * Rt[j, 0].take(cand) + d[1] * Rt[j, 1].take(cand) + d[2] * Rt[j, 2].take(cand)
                   for j in range(3))
     keep = np.flatnonzero((np.abs(ly) < y_max) & (lz > z_lo) & (lz < z_hi)
                           & (lx ** 2 + ly ** 2 + (lz - probe_z_m) ** 2 <= radius_m * radius_m))
