@@ -263,18 +263,30 @@ def _unit(v: np.ndarray) -> np.ndarray:
     return v / np.maximum(np.linalg.norm(v, axis=-1, keepdims=True), 1e-12)
 
 
+def _cross(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """Row-wise cross product of two (N, 3) arrays: the products and differences of ``np.cross``
+    (the same values) without its general-case overhead."""
+    out = np.empty(a.shape)
+    np.subtract(a[:, 1] * b[:, 2], a[:, 2] * b[:, 1], out=out[:, 0])
+    np.subtract(a[:, 2] * b[:, 0], a[:, 0] * b[:, 2], out=out[:, 1])
+    np.subtract(a[:, 0] * b[:, 1], a[:, 1] * b[:, 0], out=out[:, 2])
+    return out
+
+
 def _rotate_about(v: np.ndarray, axis: np.ndarray, angle: float) -> np.ndarray:
     """Rodrigues rotation of (N, 3) vectors about (N, 3) unit axes by ``angle`` rad."""
     c, s = np.cos(angle), np.sin(angle)
-    return v * c + np.cross(axis, v) * s + axis * np.einsum("ni,ni->n", axis, v)[:, None] * (1 - c)
+    return v * c + _cross(axis, v) * s + axis * np.einsum("ni,ni->n", axis, v)[:, None] * (1 - c)
 
 
 def _frames(approach: np.ndarray, closing: np.ndarray) -> np.ndarray:
     """(N, 3, 3) rotations with columns x = closing (orthogonalised), y = z cross x, z = approach."""
     z = _unit(approach)
     x = _unit(closing - z * np.einsum("ni,ni->n", closing, z)[:, None])
-    y = np.cross(z, x)
-    return np.stack([x, y, z], axis=2)
+    out = np.empty(z.shape + (3,))
+    out[:, :, 0], out[:, :, 2] = x, z
+    out[:, :, 1] = _cross(z, x)
+    return out
 
 
 def axis_frames(tgt: np.ndarray, g: np.ndarray, cfg: AntipodalConfig,
@@ -478,12 +490,13 @@ class _Table:
 @dataclass
 class _Prepared:
     """What every candidate source and check of one proposal shares (camera frame, metres): the
-    subsampled target cloud with its normals and seed points, the obstacle cloud (which of its points
+    subsampled target cloud with its KD-tree, normals and seed points, the obstacle cloud (which of its points
     are the target's, its KD-tree, its coarser palm copy), the object cloud, gravity, the camera pose
     and table, the collision threshold, the enclosure cloud, the friction cone, the reference
     direction of the closing axes and the number of antipodal pairs found."""
 
     tgt: np.ndarray
+    t_tree: cKDTree
     t_normals: np.ndarray
     p: np.ndarray  # seed points
     n_p: np.ndarray  # their normals
@@ -647,14 +660,15 @@ class AntipodalGenerator:
                                 context.T_world_camera)
         # the target must be part of the collision cloud even when the caller forgot it
         scn = np.concatenate([scn, tgt]) if len(scn) == 0 else scn
-        d_t, _ = cKDTree(tgt).query(scn, k=1, distance_upper_bound=cfg.scene_voxel_m)
+        t_tree = cKDTree(tgt)  # one tree for the target's labels, normals and pairs
+        d_t, _ = t_tree.query(scn, k=1, distance_upper_bound=cfg.scene_voxel_m)
         scn_is_target = np.isfinite(d_t)
         if not scn_is_target.any():
             scn = np.concatenate([scn, tgt])
             scn_is_target = np.r_[scn_is_target, np.ones(len(tgt), bool)]
 
         g = gravity_in_camera(context.T_world_camera)
-        t_normals, _ = estimate_normals(tgt, cfg.normal_k)
+        t_normals, _ = estimate_normals(tgt, cfg.normal_k, tree=t_tree)
         s_tree = cKDTree(scn)
         n_seeds = min(cfg.num_seeds, len(tgt))
         seeds = rng.choice(len(tgt), n_seeds, replace=False)
@@ -663,7 +677,7 @@ class AntipodalGenerator:
         min_hits = max(cfg.collision_min_points, cfg.noisy_collision_min_points) if noisy else cfg.collision_min_points
         palm_hits = max(min_hits, cfg.noisy_palm_min_points) if noisy else min_hits
         return _Prepared(
-            tgt=tgt, t_normals=t_normals, p=tgt[seeds], n_p=t_normals[seeds], scn=scn,
+            tgt=tgt, t_tree=t_tree, t_normals=t_normals, p=tgt[seeds], n_p=t_normals[seeds], scn=scn,
             scn_is_target=scn_is_target, s_tree=s_tree, palm_cloud=voxel_downsample(scn, cfg.palm_voxel_m),
             obj=obj, g=g, T_wc=T_wc, table_z=table.table_z,
             use_table=table.table_z is not None and T_wc is not None, noisy=noisy, min_hits=min_hits,
@@ -711,8 +725,7 @@ class AntipodalGenerator:
         cfg = self.config
         tgt, t_normals, p, n_p, g, cos_cone = pr.tgt, pr.t_normals, pr.p, pr.n_p, pr.g, pr.cos_cone
         R_list, c_list, src_list = [], [], []
-        t_tree = cKDTree(tgt)
-        pairs = cKDTree(p).sparse_distance_matrix(t_tree, cfg.max_width_m, output_type="ndarray")
+        pairs = cKDTree(p).sparse_distance_matrix(pr.t_tree, cfg.max_width_m, output_type="ndarray")
         if not len(pairs):
             return R_list, c_list, src_list
         i = pairs["i"].astype(int)
