@@ -1009,15 +1009,19 @@ class AntipodalGenerator:
              max_keep: int) -> np.ndarray:
         order = np.argsort(-score, kind="stable")
         kept: list[int] = []
+        # the kept ones' centres and approaches, filled as they are kept (rows 0 .. len(kept) - 1)
+        kept_c = np.empty((min(len(order), max(max_keep, 0)), 3))
+        kept_a = np.empty_like(kept_c)
         for o in order:
-            if kept:
-                kc = centres[kept]
-                close = np.linalg.norm(kc - centres[o], axis=1) < dist_m
-                if close.any() and np.any(approach[kept][close] @ approach[o] > cos_ang):
+            n = len(kept)
+            if n:
+                close = np.linalg.norm(kept_c[:n] - centres[o], axis=1) < dist_m
+                if close.any() and np.any(kept_a[:n][close] @ approach[o] > cos_ang):
                     continue
             kept.append(int(o))
             if len(kept) >= max_keep:
                 break
+            kept_c[n], kept_a[n] = centres[o], approach[o]
         return np.asarray(kept, dtype=int)
 
     def _empty(self, reason: str, t0: float) -> Grasps:
