@@ -12,10 +12,13 @@ form connected components; each component takes the category with most pixels (w
 :data:`SPLIT_SHARE` set, a second category holding that share splits it; off by default), and
 pieces of one category that touch are joined again (a wine glass's bowl overhangs its stem by
 more than the depth step). Asked for a category that no object is mostly taken for, the
-grounder takes the object where that category holds at least :data:`SECONDARY_SHARE` of the
-pixels (its label says so). **Part**: inside the chosen object's region every pixel
-takes the most probable part of that object's category (the category's part probabilities,
-renormalised), and the asked part is kept. Masks are upsampled to the frame's resolution
+grounder takes an object that holds it as a second guess: at least :data:`SECONDARY_SHARE` of the
+pixels, or one connected piece of :data:`LABEL_PIECE_PX` pixels (its label says so). The chosen
+object's region keeps only the pixels the network gives the asked category at least
+:data:`REGION_MIN_PROB` (objects touching in the image form one component). **Part**: inside
+that region every pixel takes the most probable part of the object's category (the category's
+part probabilities, renormalised), and the asked part is kept (sought over the whole instance
+when the region holds none of it). Masks are upsampled to the frame's resolution
 (bilinear on the working-grid masks, threshold one half). Scores: ``object`` is the mean category
 probability over the object's pixels, ``part`` the mean renormalised part probability over the
 part's pixels (0 when the part is not seen), plus ``object_pixels`` / ``part_pixels``.
