@@ -7,7 +7,8 @@ use (``task_part``) and typical uses as short phrases.
 ``data/part_knowledge.json``: general part knowledge for objects outside the
 knowledge base: kinds of objects (hand tools, containers, handheld devices, ...),
 each with the part a person holds, its affordance, the knowledge-base categories
-of that kind, example object names and verb frames of its uses.
+of that kind, example object names and verb frames of its uses, and for many of its objects
+the uses of that object ("uses": name -> phrases such as "jot down a phone number").
 
 ``data/instructions.jsonl``: implicit instructions, one JSON object a line:
 ``id``, ``instruction``, ``target`` (category), ``objects`` (candidate labels in
@@ -21,7 +22,7 @@ from __future__ import annotations
 
 import json
 import re
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from functools import lru_cache
 from importlib import resources
 from pathlib import Path
@@ -78,6 +79,9 @@ class ObjectKind:
     categories: tuple[str, ...]   # knowledge-base categories of this kind
     examples: tuple[str, ...]     # object names of this kind, normalised
     frames: tuple[str, ...]       # use phrases with "{name}" for the object's label
+    #: uses of particular objects of this kind (normalised name -> use phrases, no "{name}"); each such
+    #: object is also one of ``examples``
+    uses: dict[str, tuple[str, ...]] = field(default_factory=dict)
 
 
 class KnowledgeBase:
@@ -185,15 +189,21 @@ def parse_part_knowledge(doc: dict[str, Any]) -> dict[str, ObjectKind]:
     if not isinstance(kinds, dict) or not kinds:
         raise InputError("part knowledge: 'kinds' must be a non-empty object")
     out: dict[str, ObjectKind] = {}
+    owner: dict[str, str] = {}  # example name -> its kind
     for name, k in kinds.items():
         try:
+            uses = _object_uses(name, k.get("uses", {}))
             kind = ObjectKind(name=str(name), description=str(k.get("description", "")), part=str(k["part"]).strip(),
                               affordance=str(k["affordance"]).strip(),
                               categories=tuple(str(c) for c in k.get("categories", ())),
-                              examples=tuple(dict.fromkeys(normalise_label(e) for e in k.get("examples", ()))),
-                              frames=tuple(str(f) for f in k.get("frames", ())))
+                              examples=tuple(dict.fromkeys([normalise_label(e) for e in k.get("examples", ())]
+                                                           + list(uses))),
+                              frames=tuple(str(f) for f in k.get("frames", ())), uses=uses)
         except (KeyError, TypeError, AttributeError) as e:
             raise InputError(f"part knowledge: kind {name!r} is malformed ({e})") from None
+        for e in kind.examples:
+            if e and owner.setdefault(e, kind.name) != kind.name:
+                raise InputError(f"part knowledge: {e!r} is an example of both {owner[e]!r} and {kind.name!r}")
         if not kind.part or not kind.affordance:
             raise InputError(f"part knowledge: kind {name!r} needs a non-empty 'part' and 'affordance'")
         if not any(kind.examples) and not kind.categories:
@@ -203,6 +213,21 @@ def parse_part_knowledge(doc: dict[str, Any]) -> dict[str, ObjectKind]:
                 raise InputError(f"part knowledge: kind {name!r}: frame {f!r} must hold '{{name}}' once "
                                  "and no other braces")
         out[kind.name] = kind
+    return out
+
+
+def _object_uses(kind: str, doc: Any) -> dict[str, tuple[str, ...]]:
+    """The ``uses`` of a kind: object name -> its use phrases (normalised names, phrases as written)."""
+    if not isinstance(doc, dict):
+        raise InputError(f"part knowledge: kind {kind!r}: 'uses' must map object names to lists of phrases")
+    out: dict[str, tuple[str, ...]] = {}
+    for obj, phrases in doc.items():
+        n = normalise_label(obj)
+        if not n or not isinstance(phrases, list) or not phrases or not all(
+                isinstance(p, str) and p.strip() and "{" not in p and "}" not in p for p in phrases):
+            raise InputError(f"part knowledge: kind {kind!r}: the uses of {obj!r} must be a non-empty list "
+                             "of phrases without braces")
+        out[n] = tuple(dict.fromkeys(out.get(n, ()) + tuple(p.strip() for p in phrases)))
     return out
 
 

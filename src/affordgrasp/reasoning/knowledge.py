@@ -55,6 +55,8 @@ from .kb import (
     words_of,
 )
 
+# a one-word label ends in a head noun of at least this many letters ("tooth|brush") to count as a compound
+_MIN_CLOSED_HEAD = 5
 _GRASP_CUES = frozenset({"by", "holding", "hold", "grab", "grasp", "grip", "gripping", "at", "from", "using", "via"})
 _CUE_WINDOW = 4  # words between a grasp cue and the part name ("by its metal shaft")
 # object names that are also common function words: "can I have some water" names no can. Such a
@@ -134,6 +136,7 @@ class _Scored:
     mentioned: bool      # the instruction names the object
     kind: KindMatch | None = None  # for an unknown label: its kind of object, if any
     bonus: float = 0.0   # the mention or word bonus included in ``score``
+    lender: str | None = None  # the object of the part knowledge whose own use ``phrase`` is, if any
 
 
 @dataclass(frozen=True)
@@ -181,6 +184,14 @@ class KnowledgeReasonerConfig:
     #: weight in [0, 1] of the agreement of a use phrase's verb with the instruction's action verb in
     #: that phrase's match (0: the sentence embeddings alone)
     verb_weight: float = 0.35
+    #: cosine similarity of an unknown label to an object of the part knowledge that has uses of its
+    #: own, from which that object lends the label its uses ("biro" -> the uses of a pencil); in [0, 1]
+    object_threshold: float = 0.6
+    #: only the objects whose similarity is within this of the closest one lend their uses (cosine
+    #: units in [0, 2])
+    object_margin: float = 0.1
+    #: at most this many objects lend an unknown label their uses (0: none, only the kinds' frames)
+    object_k: int = 3
 
     def __post_init__(self) -> None:
         if not 0.0 <= float(self.mention_bonus) <= 2.0:
@@ -203,6 +214,12 @@ class KnowledgeReasonerConfig:
             raise InputError(f"verb_weight must be in [0, 1], got {self.verb_weight}")
         if not 0.0 <= float(self.word_bonus) <= 2.0:
             raise InputError(f"word_bonus must be in [0, 2], got {self.word_bonus}")
+        if not 0.0 <= float(self.object_threshold) <= 1.0:
+            raise InputError(f"object_threshold must be in [0, 1], got {self.object_threshold}")
+        if not 0.0 <= float(self.object_margin) <= 2.0:
+            raise InputError(f"object_margin must be in [0, 2], got {self.object_margin}")
+        if int(self.object_k) < 0:
+            raise InputError(f"object_k must be at least 0, got {self.object_k}")
 
 
 class KnowledgeReasoner:
@@ -223,6 +240,9 @@ class KnowledgeReasoner:
         self.score_margin = float(cfg.score_margin)
         self.word_bonus = float(cfg.word_bonus)
         self.verb_weight = float(cfg.verb_weight)
+        self.object_threshold = float(cfg.object_threshold)
+        self.object_margin = float(cfg.object_margin)
+        self.object_k = int(cfg.object_k)
         self.model_path = cfg.model_path
         self.device = cfg.device
         self.mention_bonus = float(cfg.mention_bonus)
@@ -243,6 +263,12 @@ class KnowledgeReasoner:
         # general part knowledge: one row per example name or category name of a kind
         self._kind_rows: list[tuple[str, str, str | None]] = []  # (kind, name, category or None)
         self._kind_emb: np.ndarray | None = None
+        # objects of the part knowledge with uses of their own: name -> (kind, uses); their rows in _kind_rows
+        self._uses_of: dict[str, tuple[str, tuple[str, ...]]] = {
+            n: (kind.name, u) for kind in self.kinds.values() for n, u in kind.uses.items()}
+        self._example_kind: dict[str, str] = {e: kind.name for kind in self.kinds.values() for e in kind.examples}
+        self._use_rows: np.ndarray = np.zeros(0, dtype=np.int64)
+        self._heads: list[str] = []  # head nouns of the part knowledge's names, longest first (closed compounds)
 
     # ------------------------------------------------------------------ embedding
     def _encode(self, texts: Sequence[str]) -> np.ndarray:
@@ -274,10 +300,18 @@ class KnowledgeReasoner:
                 if row not in self._kind_rows:
                     self._kind_rows.append(row)
         texts.extend(name for _, name, _ in self._kind_rows)
+        uses_start = len(texts)
+        object_uses = list(dict.fromkeys(p for _, u in self._uses_of.values() for p in u))
+        texts.extend(object_uses)
         emb = self._encode(texts)  # one batch for the whole knowledge base and part knowledge
         self._use_emb = {c: emb[a:b] for c, (a, b) in spans.items()}
         self._name_emb = emb[names_start:kinds_start]
-        self._kind_emb = emb[kinds_start:]
+        self._kind_emb = emb[kinds_start:uses_start]
+        self._text_emb.update(zip(object_uses, emb[uses_start:]))
+        self._use_rows = np.array([i for i, (_, n, c) in enumerate(self._kind_rows)
+                                   if c is None and n in self._uses_of], dtype=np.int64)
+        heads = {n.split()[-1] for _, n, _ in self._kind_rows if n}
+        self._heads = sorted((h for h in heads if len(h) >= _MIN_CLOSED_HEAD), key=lambda h: (-len(h), h))
 
     def _text_embeddings(self, texts: Sequence[str]) -> np.ndarray:
         missing = [t for t in dict.fromkeys(texts) if t not in self._text_emb]
@@ -326,8 +360,11 @@ class KnowledgeReasoner:
         self._ensure_kb_embeddings()  # before looking at the rows: they are built with the embeddings
         if not self._kind_rows:
             return None
+        exact = next((f for f in (t, *singular_forms(t)) if f in self._example_kind), None)
+        if exact is not None:  # an object the part knowledge names is of its kind
+            return KindMatch(self.kinds[self._example_kind[exact]], exact, None, 1.0)
         sims = self._kind_emb @ self._text_embeddings([t])[0]
-        head = _head_noun(t)
+        head = self._closed_head(t)
         generic = self.kb.canonical(t)
         if generic is not None and not self._generic_head(generic, t):
             generic = None
@@ -412,7 +449,8 @@ class KnowledgeReasoner:
                 else kind
             phrases = [t, f"use the {t}"] + ([f.replace("{name}", t) for f in frames_of.kind.frames] if frames_of
                                               else [])
-            phrases = list(dict.fromkeys(phrases))
+            lenders = {p: n for n in reversed(self.lending_objects(t)) for p in self._uses_of[n][1]}
+            phrases = list(dict.fromkeys(phrases + list(lenders)))
             sims = self._text_embeddings(phrases) @ q
             names = {t}
         fit = self._verb_agreement(q_words, phrases, sims)
@@ -420,7 +458,38 @@ class KnowledgeReasoner:
         mentioned = any(_mentions(q_words, n.split()) for n in names if n)
         bonus = self.mention_bonus if mentioned else self.word_bonus * _word_share(
             q_words, [normalise_label(label)] + ([cat_name] if cat_name else []))
-        return _Scored(label, cat_name, float(fit[j]) + bonus, float(sims[j]), phrases[j], mentioned, kind, bonus)
+        return _Scored(label, cat_name, float(fit[j]) + bonus, float(sims[j]), phrases[j], mentioned, kind, bonus,
+                       lenders.get(phrases[j]) if cat_name is None else None)
+
+    def _closed_head(self, t: str) -> str:
+        """The head noun of a normalised label (``_head_noun``); for a one-word label, a head noun of
+        the part knowledge's names that ends it as a closed compound ("toothbrush" -> brush,
+        "flashlight" -> light), else the label itself."""
+        head = _head_noun(t)
+        if head != t:
+            return head
+        return next((h for h in self._heads if t.endswith(h) and len(t) - len(h) >= _MIN_CLOSED_HEAD - 2), t)
+
+    def lending_objects(self, label: str) -> list[str]:
+        """The objects of the part knowledge with uses of their own that lend them to the unknown
+        ``label``, closest first: at most ``object_k`` whose name's cosine similarity to the label
+        reaches ``object_threshold`` and is within ``object_margin`` of the closest one (an object the
+        part knowledge names lends its own uses)."""
+        t = normalise_label(label)
+        if not t or self.object_k == 0:
+            return []
+        self._ensure_kb_embeddings()
+        if not len(self._use_rows):
+            return []
+        sims = self._kind_emb[self._use_rows] @ self._text_embeddings([t])[0]
+        order = np.argsort(-sims, kind="stable")
+        top = float(sims[order[0]])
+        out: list[str] = []
+        for i in order[:self.object_k]:
+            if float(sims[i]) < max(self.object_threshold, top - self.object_margin):
+                break
+            out.append(self._kind_rows[int(self._use_rows[i])][1])
+        return out
 
     def _verb_agreement(self, q_words: list[str], phrases: list[str], sims: np.ndarray) -> np.ndarray:
         """The phrases' similarities to the instruction, each mixed (``verb_weight``) with the similarity
@@ -454,9 +523,11 @@ class KnowledgeReasoner:
         if best.category is None:
             t = normalise_label(best.label)
             task = best.phrase if best.phrase != t else f"use the {t}"
+            how = (f"the uses of a {best.lender} in the part knowledge" if best.lender == t else
+                   f"the uses of a {best.lender}, whose name is close to it" if best.lender else
+                   "its label" + (" and its kind's uses" if best.kind else ""))
             why_task = (f"task: '{task}' - '{best.label}' is not in the knowledge base, so it was scored by the "
-                        f"similarity of the instruction to its label" + (" and its kind's uses" if best.kind else "")
-                        + f" (cosine similarity {best.similarity:.2f})")
+                        f"similarity of the instruction to {how} (cosine similarity {best.similarity:.2f})")
             k = best.kind
             if k is None:
                 part, aff = "body", f"hold the {t} by its body"
@@ -469,9 +540,13 @@ class KnowledgeReasoner:
                         if k.category else f"'{k.matched}'")
                 use = (f" and the instruction matches the uses of a {k.kind.name} ({k.use_similarity:.2f})"
                        if k.use_similarity is not None and self.use_weight > 0 else "")
-                why_part = (f"part: {part} - '{best.label}' is not in the knowledge base; its name is closest to "
-                            f"{like} (cosine similarity {k.similarity:.2f}){use}, so it is taken for a "
-                            f"{k.kind.name} ({k.kind.description}) ({aff})")
+                if k.category is None and k.similarity >= 1.0 and k.use_similarity is None:
+                    why_part = (f"part: {part} - the part knowledge names '{k.matched}' as a {k.kind.name} "
+                                f"({k.kind.description}) ({aff})")
+                else:
+                    why_part = (f"part: {part} - '{best.label}' is not in the knowledge base; its name is closest to "
+                                f"{like} (cosine similarity {k.similarity:.2f}){use}, so it is taken for a "
+                                f"{k.kind.name} ({k.kind.description}) ({aff})")
         else:
             cat = self.kb.categories[best.category]
             task = best.phrase
