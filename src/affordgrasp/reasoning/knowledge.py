@@ -450,6 +450,8 @@ class KnowledgeReasoner:
             phrases = [t, f"use the {t}"] + ([f.replace("{name}", t) for f in frames_of.kind.frames] if frames_of
                                               else [])
             lenders = {p: n for n in reversed(self.lending_objects(t)) for p in self._uses_of[n][1]}
+            if t in self._uses_of:  # an object the part knowledge describes: its own uses, not its kind's frames
+                phrases = phrases[:2]
             phrases = list(dict.fromkeys(phrases + list(lenders)))
             sims = self._text_embeddings(phrases) @ q
             names = {t}
@@ -473,15 +475,19 @@ class KnowledgeReasoner:
     def lending_objects(self, label: str) -> list[str]:
         """The objects of the part knowledge with uses of their own that lend them to the unknown
         ``label``, closest first: at most ``object_k`` whose name's cosine similarity to the label
-        reaches ``object_threshold`` and is within ``object_margin`` of the closest one (an object the
-        part knowledge names lends its own uses)."""
+        (a compound's mixed with its head noun's, ``head_weight``) reaches ``object_threshold`` and is
+        within ``object_margin`` of the closest one (an object the part knowledge names lends its own uses)."""
         t = normalise_label(label)
         if not t or self.object_k == 0:
             return []
         self._ensure_kb_embeddings()
         if not len(self._use_rows):
             return []
-        sims = self._kind_emb[self._use_rows] @ self._text_embeddings([t])[0]
+        rows = self._kind_emb[self._use_rows]
+        sims = rows @ self._text_embeddings([t])[0]
+        head = self._closed_head(t)
+        if head != t and self.head_weight > 0:  # a cereal box is a box: it does not borrow the uses of cereal
+            sims = (1.0 - self.head_weight) * sims + self.head_weight * (rows @ self._text_embeddings([head])[0])
         order = np.argsort(-sims, kind="stable")
         top = float(sims[order[0]])
         out: list[str] = []
