@@ -21,6 +21,14 @@ reasoning names the example or category and the kind it relied on. Below
 names a generic shape category of the knowledge base ("watering can", "tool box": can, box)
 names an object of its own and is treated as unknown; aliases ("tin can") stay the category.
 
+Many objects of the part knowledge have uses of their own ("pencil": "jot down a phone number",
+"lip balm": "my lips are chapped"). Such an object, named as a candidate, is scored on its own uses
+and takes its kind's part; an unknown label whose name is close to such objects (``object_threshold``,
+``object_margin``, at most ``object_k``; a compound mixed with its head noun's similarity, so that a
+"cereal box" is no cereal) borrows their uses besides its kind's frames ("biro" -> the uses of a
+pencil). A one-word label that ends in a head noun of the part knowledge's names is a closed
+compound of that head ("toothbrush" -> brush, "flashlight" -> light).
+
 Three corrections to the plain cosine similarity: a kind's name score is the mean of its
 ``name_k`` closest names, and only kinds whose name score is close to the best (``use_margin``,
 ``score_margin``) may lend an unknown label their use frames, so the instruction cannot make an
