@@ -183,8 +183,9 @@ class KnowledgeReasonerConfig:
     #: the same margin when an unknown label's kind supplies the use frames its *object score* is
     #: computed on: the instruction may pick the part among the kinds the name allows, but it should
     #: not make any label fit by lending it the frames of whatever kind matches the instruction
-    #: ("cut wood with a sponge"); cosine units in [0, 2]
-    score_margin: float = 0.1
+    #: ("cut wood with a sponge"); cosine units in [0, 2]. 0.05 since the part knowledge's kinds have
+    #: many more names: with 0.1 more kinds came within the margin and lent a label their frames
+    score_margin: float = 0.05
     #: added to a candidate's score, times the share of its label's content words that the
     #: instruction names in another form of the same word or as part of a compound ("water" ->
     #: watering can, "brush my teeth" -> toothbrush, "play tennis" -> tennis racket); in [0, 2]
