@@ -142,7 +142,7 @@ def test_a_part_not_seen_in_the_cut_region_is_sought_over_the_whole_instance():
     lab[4:14, 16:22] = CLASS_INDEX[("knife", "handle")]
     probs = np.eye(len(CLASSES), dtype=np.float32)[lab] * 20.0
     probs[4:14, 16:22, CLASS_INDEX[("knife", "handle")]] = 1.0  # knife handle, but not sure of it
-    probs[4:14, 16:22, CLASS_INDEX[("scissors", "rings")]] = 4.0
+    probs[4:14, 16:22, CLASS_INDEX[("scissors", "rings")]] = 25.0
     g = _grounder(lab)
     g.net.logits = torch.from_numpy(np.moveaxis(np.log(np.maximum(probs, 1e-3)), -1, 0))[None]
     depth = np.full((48, 64), 0.9, dtype=np.float32)

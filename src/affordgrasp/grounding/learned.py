@@ -60,7 +60,7 @@ SECONDARY_SHARE = 0.3
 MIN_OBJECT_PX = 20
 #: Grounding keeps of the chosen object's region the pixels the network gives the asked category at
 #: least this probability (neighbours that a connected component joined to it have almost none).
-REGION_MIN_PROB = 0.25
+REGION_MIN_PROB = 0.05
 #: ... and, of those, the pieces of at least this many working-grid pixels (stray pixels elsewhere).
 REGION_MIN_PIECE_PX = 10
 #: A connected piece of another category this large (working-grid pixels) inside an object makes that
