@@ -56,7 +56,7 @@ class PerfConfig:
     episode's grasp with the ``legacy`` execution profile (before / after in the same run).
     cgn_scenes: 640x480 clouds also planned with Contact-GraspNet (0 = skip; skipped with a note
     when its extra is missing). profile: run the plan path (antipodal, 640x480, reachability on)
-    under cProfile and keep the top functions.
+    once more under cProfile, untimed, and keep the top functions.
     """
 
     seeds: tuple[int, ...] = (0, 1)
@@ -181,9 +181,10 @@ class _PlanPath:
 
 def _plan_scene(state: _PlanPath, cfg: PerfConfig, pipes: tuple[Any, Any], scene, res_name: str,
                 sensor: str) -> None:
-    """Time the plans of one scene: without and with the reachability check (the latter profiled
-    at 640x480 on the first sensor), and Contact-GraspNet on the same cloud while ``cgn_scenes``
-    allows; the first scene of the run is planned once beforehand to warm imports and caches."""
+    """Time the plans of one scene: without and with the reachability check (the latter also
+    profiled at 640x480 on the first sensor, in a second, untimed run of the same plan), and
+    Contact-GraspNet on the same cloud while ``cgn_scenes`` allows; the first scene of the run is
+    planned once beforehand to warm imports and caches."""
     from .sim.execution import make_reachable
 
     pipe, cgn_pipe = pipes
@@ -197,12 +198,14 @@ def _plan_scene(state: _PlanPath, cfg: PerfConfig, pipes: tuple[Any, Any], scene
                             observation=pipe.obstacle_observation(render.observation)) if reach else None
         prof = state.profiler is not None and reach and res_name == "640x480" and \
             sensor == cfg.sensors[0]
-        if prof:
+        _, st = _plan(pipe, scene, render, cb)
+        if prof:  # profiled once more, untimed: the profiler's own overhead stays out of the timings
+            cb = make_reachable(scene, render.observation.T_world_camera,
+                                observation=pipe.obstacle_observation(render.observation))
             state.profiler.enable()
-        try:
-            _, st = _plan(pipe, scene, render, cb)
-        finally:
-            if prof:
+            try:
+                _plan(pipe, scene, render, cb)
+            finally:
                 state.profiler.disable()
                 state.n_profiled += 1
         d = state.samples.setdefault((res_name, sensor, reach), {})

@@ -233,6 +233,9 @@ class _ArmClearance:
         self.zero_dq = [[0.0]] * len(self.arm)
         # the obstacles' x, y and z, each contiguous (the box test of a link compares them)
         self.obst_xyz = () if obst is None else tuple(np.ascontiguousarray(obst[:, i]) for i in range(3))
+        # the obstacles' bounding box: a link box clear of it is clear of every point
+        self.obst_lo = None if obst is None else obst.min(axis=0).tolist()
+        self.obst_hi = None if obst is None else obst.max(axis=0).tolist()
 
     def __call__(self, q: np.ndarray, extra_links: tuple[int, ...] = ()) -> bool:
         """At joint angles ``q``: arm clear of the table, and ``check_links`` + ``extra_links``
@@ -268,6 +271,8 @@ class _ArmClearance:
         (or near its box, for a link without a hull) in the current state."""
         robot, client, obst, margin = self.robot, self.client, self.obst, self.obstacle_margin_m
         lo, hi = p.getAABB(robot.body_id, link, physicsClientId=client)
+        if any(b + margin < c0 or a - margin > c1 for a, b, c0, c1 in zip(lo, hi, self.obst_lo, self.obst_hi)):
+            return False  # the grown link box misses the obstacles' bounding box: no point is inside it
         inside = None
         for c, a, b in zip(self.obst_xyz, lo, hi):
             in_c = (c >= a - margin) & (c <= b + margin)
