@@ -167,3 +167,19 @@ def test_panda_without_visual_meshes_has_the_same_physics():
         assert np.allclose(a.lower, b.lower) and np.allclose(a.upper, b.upper)
     finally:
         p.disconnect(c)
+
+
+def test_perf_notes_missing_contact_graspnet_weights_instead_of_failing(monkeypatch):
+    """A plain install has no Contact-GraspNet weights: perf skips that comparison with a note (the
+    network is loaded when the pipelines are made, not at the first plan)."""
+    from affordgrasp import perf
+    from affordgrasp.errors import MissingExtraError
+    from affordgrasp.grasping import contact_graspnet as cg
+
+    def missing(*args, **kwargs):
+        raise MissingExtraError("cgn", cg.DISTRIBUTION, hint=cg.INSTALL_HINT)
+
+    monkeypatch.setattr(cg, "load_model", missing)
+    pipe, cgn_pipe, note = perf._pipelines(perf.PerfConfig(cgn_scenes=1))
+    assert pipe is not None and cgn_pipe is None
+    assert note.startswith("contact_graspnet skipped") and "cgn-pytorch" in note

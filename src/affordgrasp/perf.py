@@ -160,7 +160,7 @@ def _pipelines(cfg: PerfConfig) -> tuple[Any, Any, str | None]:
         try:
             cgn_pipe = Pipeline(PipelineConfig.for_method("ours", reasoner="oracle", grounder="oracle",
                                                           grasp="contact_graspnet"))
-            _ = cgn_pipe.generator  # load now: a missing extra is a note, not a failure
+            _ = cgn_pipe.generator.model  # load the network now: a missing extra or weights is a note
         except Exception as e:  # noqa: BLE001 - missing extra or weights: skipped with the reason
             cgn_pipe, cgn_note = None, f"contact_graspnet skipped: {type(e).__name__}: {str(e).splitlines()[0]}"
     return pipe, cgn_pipe, cgn_note
