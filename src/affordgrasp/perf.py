@@ -189,19 +189,20 @@ def _plan_scene(state: _PlanPath, cfg: PerfConfig, pipes: tuple[Any, Any], scene
 
     pipe, cgn_pipe = pipes
     render = scene.render()
+
+    def reachable():  # a fresh callback per plan (the arm check of the benchmark's episodes)
+        return make_reachable(scene, render.observation.T_world_camera,
+                              observation=pipe.obstacle_observation(render.observation))
+
     if not state.warmed:  # imports and first-call caches out of the numbers
-        _plan(pipe, scene, render, make_reachable(scene, render.observation.T_world_camera,
-                                                  observation=pipe.obstacle_observation(render.observation)))
+        _plan(pipe, scene, render, reachable())
         state.warmed = True
     for reach in (False, True):
-        cb = make_reachable(scene, render.observation.T_world_camera,
-                            observation=pipe.obstacle_observation(render.observation)) if reach else None
         prof = state.profiler is not None and reach and res_name == "640x480" and \
             sensor == cfg.sensors[0]
-        _, st = _plan(pipe, scene, render, cb)
+        _, st = _plan(pipe, scene, render, reachable() if reach else None)
         if prof:  # profiled once more, untimed: the profiler's own overhead stays out of the timings
-            cb = make_reachable(scene, render.observation.T_world_camera,
-                                observation=pipe.obstacle_observation(render.observation))
+            cb = reachable()
             state.profiler.enable()
             try:
                 _plan(pipe, scene, render, cb)

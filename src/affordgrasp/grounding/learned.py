@@ -497,8 +497,7 @@ class LearnedGrounder:
         objects = self.perceive(observation)
         share, piece = float(self.config.label_share), int(self.config.label_piece_px)
         found = {o.category for o in objects}
-        found |= {c for o in objects for c in {*o.shares, *o.pieces}
-                  if c in OBJECT_CATEGORIES and o.holds(c, share, piece)}
+        found |= {c for o in objects for c in {*o.shares, *o.pieces} if o.holds(c, share, piece)}
         return sorted(found)
 
     # ------------------------------------------------------------------ grounding
@@ -522,13 +521,13 @@ class LearnedGrounder:
             seen = sorted({o.category for o in objects})
             raise GroundingError(f"object {affordance.object!r} is not in view; visible: "
                                  f"{', '.join(seen) if seen else '(nothing)'} (learned grounder)")
-        idx = [CLASSES.index((want, p)) for p in spec_of(want).parts]
+        parts = list(spec_of(want).parts)
+        idx = [CLASSES.index((want, p)) for p in parts]
         want_p = probs[..., idx].sum(-1)
         regions = [own_region(o.mask, want_p, float(self.config.region_min_prob)) for o in matches]
         # the instance with the most of the asked category (its probability summed over the region)
         k = max(range(len(matches)), key=lambda i: float(want_p[regions[i]].sum()))
         obj, region = matches[k], regions[k]
-        parts = list(spec_of(want).parts)
         want_part = normalise_label(affordance.part)
         by_norm = {normalise_label(p): p for p in parts}
         if want_part not in by_norm:
@@ -536,12 +535,13 @@ class LearnedGrounder:
         pp = probs[..., idx]
         pp = pp / np.maximum(pp.sum(-1, keepdims=True), 1e-8)
         j = parts.index(by_norm[want_part])
-        part_w = region & (np.argmax(pp, axis=-1) == j)
+        is_part = np.argmax(pp, axis=-1) == j
+        part_w = region & is_part
         if not part_w.any() and region is not obj.mask:
             # the part is not seen among the pixels sure of the category (scissors taken for a knife
             # keep its blades only): the part step runs over the whole instance, as without the cut
             region = obj.mask
-            part_w = region & (np.argmax(pp, axis=-1) == j)
+            part_w = region & is_part
         shape = observation.depth_m.shape
         object_mask = _upsample_mask(region, shape, self.downsample)
         # the part decided at full resolution from the upsampled part probabilities (thin parts keep their width)
