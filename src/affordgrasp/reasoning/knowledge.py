@@ -277,6 +277,7 @@ class KnowledgeReasoner:
             n: (kind.name, u) for kind in self.kinds.values() for n, u in kind.uses.items()}
         self._example_kind: dict[str, str] = {e: kind.name for kind in self.kinds.values() for e in kind.examples}
         self._use_rows: np.ndarray = np.zeros(0, dtype=np.int64)
+        self._rows_of_kind: dict[str, list[int]] = {}  # kind -> its rows in _kind_rows, in order
         self._heads: list[str] = []  # head nouns of the part knowledge's names, longest first (closed compounds)
 
     # ------------------------------------------------------------------ embedding
@@ -302,12 +303,16 @@ class KnowledgeReasoner:
                 texts.append(n)
                 self._name_owner.append(cat.name)
         kinds_start = len(texts)
+        seen: set[tuple[str, str, str | None]] = set()
         for kind in self.kinds.values():
             rows = [(kind.name, e, None) for e in kind.examples if e]
             rows += [(kind.name, n, c) for c in kind.categories for n in self.kb.categories[c].names()]
             for row in rows:
-                if row not in self._kind_rows:
+                if row not in seen:
+                    seen.add(row)
                     self._kind_rows.append(row)
+        for i, (kind_name, _, _) in enumerate(self._kind_rows):
+            self._rows_of_kind.setdefault(kind_name, []).append(i)
         texts.extend(name for _, name, _ in self._kind_rows)
         uses_start = len(texts)
         object_uses = list(dict.fromkeys(p for _, u in self._uses_of.values() for p in u))
@@ -363,15 +368,54 @@ class KnowledgeReasoner:
         with the label ("fix something with a power drill"). The best kind wins when its name
         similarity reaches ``kind_threshold``; otherwise None. ``margin`` (default ``use_margin``):
         how far below the closest kind's name score a kind may be and still compete on the frames."""
+        return self._kinds_of(label, q, (self.use_margin if margin is None else float(margin),))[0]
+
+    def _kinds_of(self, label: str, q: np.ndarray | None, margins: Sequence[float]) -> list[KindMatch | None]:
+        """:meth:`kind_of` for each of ``margins``, the label's name scores computed once."""
         t = normalise_label(label)
         if not t:
-            return None
+            return [None] * len(margins)
         self._ensure_kb_embeddings()  # before looking at the rows: they are built with the embeddings
         if not self._kind_rows:
-            return None
+            return [None] * len(margins)
         exact = next((f for f in (t, *singular_forms(t)) if f in self._example_kind), None)
         if exact is not None:  # an object the part knowledge names is of its kind
-            return KindMatch(self.kinds[self._example_kind[exact]], exact, None, 1.0)
+            return [KindMatch(self.kinds[self._example_kind[exact]], exact, None, 1.0)] * len(margins)
+        sims, by_name = self._kind_name_scores(t)
+        if not by_name:
+            return [None] * len(margins)
+        uses: dict[str, float] = {}  # kind -> the instruction's similarity to its frames filled with the label
+
+        def use_of(kind: ObjectKind) -> float:
+            if kind.name not in uses:
+                uses[kind.name] = 0.0
+                if q is not None and self.use_weight > 0 and kind.frames:
+                    frames = [f.replace("{name}", t) for f in kind.frames]
+                    uses[kind.name] = float(np.max(self._text_embeddings(frames) @ q))
+            return uses[kind.name]
+
+        top = max(n for n, _, _ in by_name)
+        out: list[KindMatch | None] = []
+        for margin in margins:
+            best: tuple[float, int, float] | None = None  # (score, row, use similarity)
+            for name_score, row, kind in by_name:
+                if name_score < top - float(margin):  # the instruction only chooses among close names
+                    continue
+                score = name_score + self.use_weight * use_of(kind)
+                if best is None or score > best[0]:
+                    best = (score, row, use_of(kind))
+            if best is None or float(sims[best[1]]) < self.kind_threshold:
+                out.append(None)
+                continue
+            kind_name, name, cat = self._kind_rows[best[1]]
+            out.append(KindMatch(self.kinds[kind_name], name, cat, float(sims[best[1]]),
+                                 best[2] if q is not None else None))
+        return out
+
+    def _kind_name_scores(self, t: str) -> tuple[np.ndarray, list[tuple[float, int, ObjectKind]]]:
+        """The normalised label's similarity to every part-knowledge row (a compound's mixed with its
+        head noun's), and per kind (its name score: the mean of its ``name_k`` closest rows, its
+        closest row, the kind)."""
         sims = self._kind_emb @ self._text_embeddings([t])[0]
         head = self._closed_head(t)
         generic = self.kb.canonical(t)
@@ -384,29 +428,12 @@ class KnowledgeReasoner:
             sims = (1.0 - self.head_weight) * sims + self.head_weight * head_sims
         by_name: list[tuple[float, int, ObjectKind]] = []  # (name score, best row, kind)
         for name, kind in self.kinds.items():
-            rows = [i for i, r in enumerate(self._kind_rows)
-                    if r[0] == name and (generic is None or r[2] != generic)]
+            rows = [i for i in self._rows_of_kind.get(name, ())
+                    if generic is None or self._kind_rows[i][2] != generic]
             if rows:
                 rows.sort(key=lambda r: (-float(sims[r]), r))
                 by_name.append((float(np.mean(sims[rows[:self.name_k]])), rows[0], kind))
-        if not by_name:
-            return None
-        top = max(n for n, _, _ in by_name)
-        margin = self.use_margin if margin is None else float(margin)
-        best: tuple[float, int, float] | None = None  # (score, row, use similarity)
-        for name_score, row, kind in by_name:
-            if name_score < top - margin:  # the instruction only chooses among close names
-                continue
-            use = 0.0
-            if q is not None and self.use_weight > 0 and kind.frames:
-                use = float(np.max(self._text_embeddings([f.replace("{name}", t) for f in kind.frames]) @ q))
-            score = name_score + self.use_weight * use
-            if best is None or score > best[0]:
-                best = (score, row, use)
-        if best is None or float(sims[best[1]]) < self.kind_threshold:
-            return None
-        kind, name, cat = self._kind_rows[best[1]]
-        return KindMatch(self.kinds[kind], name, cat, float(sims[best[1]]), best[2] if q is not None else None)
+        return sims, by_name
 
     # ------------------------------------------------------------------ reasoning
     def reason(self, instruction: str, rgb: np.ndarray | None = None,
@@ -451,11 +478,10 @@ class KnowledgeReasoner:
             kind = None
         else:
             t = normalise_label(label)
-            kind = self.kind_of(label, q)  # the part: the instruction may choose among the kinds of close names
-            # the uses the object is scored on: the kinds its name allows, so that the instruction cannot
-            # make an unrelated label fit by lending it the frames of whatever kind it matches
-            frames_of = self.kind_of(label, q, margin=self.score_margin) if self.score_margin != self.use_margin \
-                else kind
+            # the part: the instruction may choose among the kinds of close names (use_margin); the uses
+            # the object is scored on: the kinds its name allows (score_margin), so that the instruction
+            # cannot make an unrelated label fit by lending it the frames of whatever kind it matches
+            kind, frames_of = self._kinds_of(label, q, (self.use_margin, self.score_margin))
             phrases = [t, f"use the {t}"] + ([f.replace("{name}", t) for f in frames_of.kind.frames] if frames_of
                                               else [])
             lenders = {p: n for n in reversed(self.lending_objects(t)) for p in self._uses_of[n][1]}
