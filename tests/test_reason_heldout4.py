@@ -11,55 +11,32 @@ object outside them (home, office, kitchen, bathroom, garden, workshop, sport, p
 that heldout3 does not ask for. Every line states a need or a situation rather than naming the
 object, among distractors that are often on the same topic; one object in view is the sensible
 choice. These tests check the form of the set only; they hold no accuracy figure. The set is read
-with json here, not with the reasoner's loaders."""
+with json (tests/instruction_sets.py), not with the reasoner's loaders."""
 
 from __future__ import annotations
 
-import json
-import re
 from collections import Counter
-from pathlib import Path
 
 import pytest
+from instruction_sets import CATEGORIES, KEYS, close_paraphrases, norm, parts_seen, read_set, shared_lines, words
 
-DATA = Path(__file__).resolve().parents[1] / "src" / "affordgrasp" / "data"
-HELDOUT4 = DATA / "instructions_heldout4.jsonl"
+HELDOUT4 = "instructions_heldout4.jsonl"
 OLDER = (
     "instructions.jsonl",
     "instructions_heldout.jsonl",
     "instructions_heldout2.jsonl",
     "instructions_heldout3.jsonl",
 )
-# the benchmark's 13 categories
-CATEGORIES = {
-    c.strip()
-    for c in "cup, mug, spoon, hammer, bowl, screwdriver, scissors, wine glass, knife, spatula, "
-    "kettle, pan, bottle".split(",")
-}
-KEYS = {"id", "instruction", "target", "objects", "answers"}
-
-
-def _read(path: Path) -> list[dict]:
-    return [json.loads(line) for line in path.read_text(encoding="utf-8").splitlines() if line.strip()]
-
-
-def _words(text: str) -> list[str]:
-    return re.findall(r"[a-z0-9]+", text.lower())
-
-
-def _norm(text: str) -> str:
-    """Case and punctuation do not make a line new."""
-    return " ".join(_words(text))
 
 
 @pytest.fixture(scope="module")
 def rows() -> list[dict]:
-    return _read(HELDOUT4)
+    return read_set(HELDOUT4)
 
 
 @pytest.fixture(scope="module")
 def older() -> list[dict]:
-    return [r for name in OLDER for r in _read(DATA / name)]
+    return [r for name in OLDER for r in read_set(name)]
 
 
 def test_heldout4_is_well_formed(rows):
@@ -90,12 +67,12 @@ def test_heldout4_mix_of_targets(rows):
     assert set(per_category) == CATEGORIES and set(per_category.values()) <= {4, 5}, per_category
     assert len({r["target"] for r in unknown}) >= 45
     # no line names what it asks for (neither as a word nor inside a longer word)
-    naming = [r["instruction"] for r in rows if _norm(r["target"]) in _norm(r["instruction"])]
+    naming = [r["instruction"] for r in rows if norm(r["target"]) in norm(r["instruction"])]
     assert not naming, naming
 
 
 def test_heldout4_asks_mostly_for_objects_heldout3_does_not(rows):
-    h3_targets = {r["target"] for r in _read(DATA / "instructions_heldout3.jsonl")}
+    h3_targets = {r["target"] for r in read_set("instructions_heldout3.jsonl")}
     unknown = {r["target"] for r in rows if r["target"] not in CATEGORIES}
     assert len(unknown & h3_targets) < len(unknown) / 3, sorted(unknown & h3_targets)
 
@@ -103,9 +80,7 @@ def test_heldout4_asks_mostly_for_objects_heldout3_does_not(rows):
 def test_heldout4_parts_follow_the_older_sets(rows, older):
     """For the 13 categories the answers use the part names the older sets use for them; for other
     objects, part names the older sets use for objects outside the 13."""
-    seen: dict[str, set[str]] = {}
-    for r in older:
-        seen.setdefault(r["target"], set()).update(a["part"] for a in r["answers"])
+    seen = parts_seen(older)
     other_parts = {p for t, ps in seen.items() if t not in CATEGORIES for p in ps}
     for r in rows:
         parts = {a["part"] for a in r["answers"]}
@@ -119,27 +94,21 @@ def test_heldout4_distractors_are_not_answers(rows):
 
 
 def test_heldout4_shares_no_line_with_the_older_sets(rows, older):
-    old_text = {_norm(r["instruction"]) for r in older}
-    assert not [r["instruction"] for r in rows if _norm(r["instruction"]) in old_text]
-    assert not [t for t, n in Counter(_norm(r["instruction"]) for r in rows).items() if n > 1]
-    assert not {r["id"] for r in older} & {r["id"] for r in rows}
+    repeated, twice, ids = shared_lines(rows, older)
+    assert not repeated
+    assert not twice
+    assert not ids
 
 
 def test_heldout4_has_no_close_paraphrase_of_an_older_line(rows, older):
     """No line shares most of its words with an older line (word-set overlap below 0.5)."""
-    old_sets = [set(_words(r["instruction"])) for r in older]
-    close = []
-    for r in rows:
-        new = set(_words(r["instruction"]))
-        overlap = max(len(new & o) / len(new | o) for o in old_sets)
-        if overlap >= 0.5:
-            close.append((round(overlap, 2), r["instruction"]))
+    close = close_paraphrases(rows, older, 0.5)
     assert not close, close
 
 
 def test_heldout4_lines_differ_from_each_other(rows):
     """Within the set, too, no two lines share most of their words."""
-    sets = [set(_words(r["instruction"])) for r in rows]
+    sets = [set(words(r["instruction"])) for r in rows]
     close = [
         (rows[i]["instruction"], rows[j]["instruction"])
         for i in range(len(sets))
