@@ -32,6 +32,8 @@ def _episode(spec, sleep_s: float) -> dict:
     if key in opts.get("crash_on", ()):
         os._exit(3)  # a worker that dies (segfault-like)
     t0 = time.perf_counter()
+    if opts.get("meet_dir"):
+        _meet(opts["meet_dir"], int(opts.get("meet_n", 2)))
     time.sleep(sleep_s)
     o = outcome(key)
     return {
@@ -42,6 +44,17 @@ def _episode(spec, sleep_s: float) -> dict:
         "backends": {k: spec.backends[k] for k in ("reasoner", "grounder", "grasp")},
         "timings_ms": {"reason": o["reason_ms"], "execute": (time.perf_counter() - t0) * 1e3},
     }
+
+
+def _meet(folder: str, n: int, timeout_s: float = 30.0) -> None:
+    """Leave this process's pid in ``folder`` and wait (at most ``timeout_s``) until ``n`` distinct
+    processes have left theirs: a pool test can then require episodes in several workers however
+    slowly the machine starts them (a single worker only waits out the timeout, and the test fails)."""
+    os.makedirs(folder, exist_ok=True)
+    open(os.path.join(folder, str(os.getpid())), "w").close()
+    deadline = time.monotonic() + timeout_s
+    while len(os.listdir(folder)) < n and time.monotonic() < deadline:
+        time.sleep(0.01)
 
 
 def run_episode(spec) -> dict:

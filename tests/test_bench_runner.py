@@ -189,7 +189,10 @@ def test_one_writer_per_folder(tmp_path):
 def test_pool_matches_inprocess_and_survives_a_dying_worker(tmp_path):
     base = bench_fake.small_grid(runs=2)[:8]
     dead = base[3].key()
-    specs = [EpisodeSpec(s.method, s.setting, s.object, s.seed, s.backends, {"crash_on": [dead]}) for s in base]
+    # every episode waits until two workers have started (tests/bench_fake.py), so that the episodes
+    # spread over the pool however loaded the machine is
+    meet = {"crash_on": [dead], "meet_dir": str(tmp_path / "meet")}
+    specs = [EpisodeSpec(s.method, s.setting, s.object, s.seed, s.backends, meet) for s in base]
     pooled = run_benchmark(specs, tmp_path / "pool", workers=2, episode_fn=FAST, progress=False)
     lines = {r["key"]: r for r in _lines(tmp_path / "pool")}
     assert sorted(lines) == sorted(s.key() for s in specs)
