@@ -139,3 +139,41 @@ def test_action_verb():
         from affordgrasp.reasoning.knowledge import KnowledgeReasoner
 
         KnowledgeReasoner(verb_weight=2)
+
+
+def test_request_and_context_mentions():
+    from affordgrasp.reasoning.kb import words_of
+    from affordgrasp.reasoning.knowledge import _mention
+
+    how = lambda q, name: _mention(words_of(q), [name.split()])  # noqa: E731
+    assert how("hand me the hammer", "hammer") == "request"
+    assert how("can you bring me my favourite mug", "mug") == "request"   # four words before the name
+    assert how("I need pliers to bend this wire", "pliers") == "request"
+    assert how("stir the soup with the spoon", "spoon") == "request"      # an instrument
+    assert how("the pan on the left, please", "pan") == "request"         # "please" after it
+    assert how("the pan on the stove has caught fire", "pan") == "context"
+    assert how("the stems are too long for the vase", "vase") == "context"
+    assert how("my trousers are creased from the suitcase", "suitcase") == "context"
+    assert how("I am thirsty", "cup") is None
+    assert how("so I can drink", "can") is None                           # a modal, not the noun
+
+
+@pytest.mark.parametrize("instruction, obj", [
+    ("the pan on the stove has caught fire", "fire extinguisher"),  # the pan is what is on fire
+    ("hand me the pan, I'm making crepes", "pan"),
+])
+def test_an_object_named_in_the_situation_gets_no_bonus(reasoner, instruction, obj):
+    aff = reasoner.reason(instruction, candidates=["pan", "fire extinguisher", "cup"])
+    assert aff.object == obj, aff.reasoning
+    if obj == "pan":
+        assert "asks for it by name" in aff.reasoning
+
+
+def test_context_bonus_option(reasoner):
+    from affordgrasp.reasoning.knowledge import KnowledgeReasoner
+
+    old = KnowledgeReasoner(context_bonus=0.3)  # a bonus for every naming, as before the distinction
+    aff = old.reason("the pan on the stove has caught fire", candidates=["pan", "fire extinguisher", "cup"])
+    assert aff.object == "pan" and "only as part of the situation" in aff.reasoning, aff.reasoning
+    with pytest.raises(InputError, match="context_bonus"):
+        KnowledgeReasoner(context_bonus=-1)
