@@ -36,6 +36,18 @@ def test_kb_matches_the_object_library():
         assert kb.categories[name].distractor and list(kb.categories[name].parts) == ["body"]
 
 
+def test_uses_are_short_distinct_phrases():
+    """The uses cover each benchmark category by activity (drinks, meals, occasions, repairs, crafts, ...)
+    as short phrases: the sentence embedding compares short phrases best, and a repeated phrase only
+    weighs nothing more."""
+    kb = load_knowledge_base()
+    for name in PARTS:
+        uses = kb.categories[name].uses
+        assert len(uses) >= 40, name
+        assert len(set(uses)) == len(uses), name
+        assert all(1 <= len(u.split()) <= 9 for u in uses), [u for u in uses if len(u.split()) > 9]
+
+
 def test_aliases_do_not_collide():
     kb = load_knowledge_base()
     owner = {}
