@@ -1,5 +1,5 @@
 """What the tests of the blind instruction sets share (tests/test_reason_heldout3.py,
-tests/test_reason_heldout4.py): the sets are read with json, not with the reasoner's loaders, and
+tests/test_reason_blind_sets.py): the sets are read with json, not with the reasoner's loaders, and
 their form is checked against the older sets' wording."""
 
 from __future__ import annotations
