@@ -1,5 +1,5 @@
-"""The blind held-out instruction sets 4 to 7 (data/instructions_heldout4.jsonl ...
-instructions_heldout7.jsonl), fresh blind measurements of the knowledge reasoner.
+"""The blind held-out instruction sets 4 to 8 (data/instructions_heldout4.jsonl ...
+instructions_heldout8.jsonl), fresh blind measurements of the knowledge reasoner.
 
 Each set was written blind, by hand, by someone who did not run the reasoner on it and did not read
 the reasoner's code (affordgrasp.reasoning) or its knowledge files (knowledge_base.json,
@@ -9,7 +9,7 @@ benchmark's 13 categories (4 or 5 each), half for an everyday object outside the
 bathroom, home, office, crafts, garden, workshop, sport, toys, pets, travel, car, baby care), mostly
 objects that the earlier blind sets do not ask for. Every line states a need or a situation rather
 than naming the object, among distractors that are often on the same topic; one object in view is
-the sensible choice. Written: heldout4 on 2026-12-15, heldout5, heldout6 and heldout7 on
+the sensible choice. Written: heldout4 on 2026-12-15, heldout5, heldout6, heldout7 and heldout8 on
 2026-12-20. The README says which of them were read afterwards to change the reasoner (then they
 are blind no longer).
 
@@ -23,7 +23,7 @@ from collections import Counter
 import pytest
 from instruction_sets import CATEGORIES, KEYS, close_paraphrases, norm, parts_seen, read_set, shared_lines, words
 
-BLIND = (4, 5, 6, 7)
+BLIND = (4, 5, 6, 7, 8)
 
 
 def _name(n: int) -> str:
