@@ -62,9 +62,7 @@ def run_episode(spec) -> dict:
 
 
 def run_episode_slow(spec) -> dict:
-    # long enough that the interrupted-run test's signal lands mid-run even when a loaded machine
-    # keeps the test process from looking for a few seconds (at 0.25 s a run had finished, rc 0)
-    return _episode(spec, 1.0)
+    return _episode(spec, 0.25)
 
 
 def not_a_dict(spec):

@@ -215,7 +215,11 @@ def test_pool_matches_inprocess_and_survives_a_dying_worker(tmp_path):
 # ----------------------------------------------------------------------------- interrupted runs
 
 _SCRIPT = """
+import signal
 import sys
+# Ctrl-C as in a terminal: a job started in the background by a shell without job control (nohup
+# cmd &, some CI runners) inherits SIGINT ignored, and then the interrupt would never arrive
+signal.signal(signal.SIGINT, signal.default_int_handler)
 sys.path.insert(0, {tests!r})
 import bench_fake
 from affordgrasp.bench.runner import run_benchmark
