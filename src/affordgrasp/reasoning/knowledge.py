@@ -143,11 +143,10 @@ class _Scored:
     score: float         # cosine similarity of the best phrase (+ mention bonus)
     similarity: float    # cosine similarity of the best phrase alone
     phrase: str          # the best-matching use phrase
-    mentioned: bool      # the instruction names the object
+    mention: str | None  # how the instruction names the object: "request", "context" (``_mention``) or None
     kind: KindMatch | None = None  # for an unknown label: its kind of object, if any
     bonus: float = 0.0   # the mention or word bonus included in ``score``
     lender: str | None = None  # the object of the part knowledge whose own use ``phrase`` is, if any
-    in_context: bool = False  # the instruction names the object, but not as the one asked for
 
 
 @dataclass(frozen=True)
@@ -505,11 +504,10 @@ class KnowledgeReasoner:
         fit = self._verb_agreement(q_words, phrases, sims)
         j = int(np.argmax(fit))
         how = _mention(q_words, [n.split() for n in names if n])
-        mentioned = how == "request"
-        bonus = (self.mention_bonus if mentioned else self.context_bonus if how == "context" else
+        bonus = (self.mention_bonus if how == "request" else self.context_bonus if how == "context" else
                  self.word_bonus * _word_share(q_words, [normalise_label(label)] + ([cat_name] if cat_name else [])))
-        return _Scored(label, cat_name, float(fit[j]) + bonus, float(sims[j]), phrases[j], mentioned, kind, bonus,
-                       lenders.get(phrases[j]) if cat_name is None else None, how == "context")
+        return _Scored(label, cat_name, float(fit[j]) + bonus, float(sims[j]), phrases[j], how, kind, bonus,
+                       lenders.get(phrases[j]) if cat_name is None else None)
 
     def _closed_head(self, t: str) -> str:
         """The head noun of a normalised label (``_head_noun``); for a one-word label, a head noun of
@@ -568,9 +566,9 @@ class KnowledgeReasoner:
         why_obj = (f"object: '{best.label}'" + (f" (category {best.category})" if best.category and
                                                  normalise_label(best.label) != best.category else "")
                    + f", best of {n_candidates} candidate(s) with score {best.score:.2f}")
-        if best.mentioned:
+        if best.mention == "request":
             why_obj += " including a bonus because the instruction asks for it by name"
-        elif best.in_context:
+        elif best.mention == "context":
             why_obj += (" (the instruction names it only as part of the situation, so it got "
                         + (f"a bonus of {best.bonus:.2f} only)" if best.bonus > 0 else "no bonus)"))
         elif best.bonus > 0:
@@ -642,7 +640,7 @@ _REQUEST_WINDOW = 4
 
 def _mention(words: list[str], seqs: list[list[str]]) -> str | None:
     """How the instruction names an object of names ``seqs``: "request" when some occurrence (see
-    ``_mentions``) has a request cue at most ``_REQUEST_WINDOW`` words before it or "please" as many
+    ``_mention_positions``) has a request cue at most ``_REQUEST_WINDOW`` words before it or "please" as many
     words after it ("the pan on the left, please"), "context" when it is named without one, None
     when it is not named."""
     found = None
@@ -653,11 +651,6 @@ def _mention(words: list[str], seqs: list[list[str]]) -> str | None:
                 return "request"
             found = "context"
     return found
-
-
-def _mentions(words: list[str], seq: list[str]) -> bool:
-    """``seq`` occurs in ``words`` as a noun phrase (see ``_mention_positions``)."""
-    return bool(_mention_positions(words, seq))
 
 
 def _mention_positions(words: list[str], seq: list[str]) -> list[int]:
