@@ -1,9 +1,12 @@
 """Objects outside the knowledge base: the general part knowledge (data/part_knowledge.json) and the
 held-out instruction set (data/instructions_heldout.jsonl). Real all-MiniLM-L6-v2 embeddings, CPU.
 
-The development lines below use objects that are neither in the part knowledge nor in the held-out
-set; they are what the part knowledge was checked against while it was written. The held-out set is
-only measured."""
+The development lines below were what the part knowledge was first checked against. Until 2026-12-23
+the part knowledge held none of their objects and no word of the held-out set's objects outside the
+13 categories; that kept common objects (fork, sponge, broom, any "... bag" or "... brush") out of it,
+and the blind sets (heldout3 onwards) now measure generalisation instead. What stays out of the part
+knowledge are the probes of the kind path (``UNKNOWN_PROBES``): names a person may well say that the
+reasoner must place by their kind alone ("power drill" -> hand tool -> handle)."""
 
 from __future__ import annotations
 
@@ -47,6 +50,10 @@ DEV_UNKNOWN = [
     ("make ice for the lemonade", ["ice cube tray", "hammer", "scissors"], "ice cube tray", "body"),
     ("I want to build up my arm muscles", ["dumbbell", "cup", "spoon"], "dumbbell", "handle"),
 ]
+# objects the part knowledge must never name: the kind path is tested on them
+UNKNOWN_PROBES = ("power drill", "staple gun", "pastry brush", "ice pick", "coffee grinder", "scrub brush",
+                  "soup pot", "kitchen timer", "nutcracker", "pizza peel", "tape dispenser", "meat cleaver",
+                  "ice cube tray")
 # known targets with objects outside the knowledge base in view
 DEV_MIXED = [
     ("I am parched", ["cup", "staple gun", "alarm clock"], "cup", "handle"),
@@ -93,14 +100,13 @@ def test_heldout_set_is_well_formed_and_covers_unknown_objects():
     assert len(_heldout_unknown_names()) >= 30
 
 
-def test_part_knowledge_holds_no_heldout_object():
-    """The held-out objects outside the knowledge base share no word with the part knowledge's
-    example names: what the held-out set measures is generalisation."""
-    held = {w for n in _heldout_unknown_names() for w in n.split()}
-    examples = [e for k in load_part_knowledge().values() for e in k.examples]
-    assert not [e for e in examples if set(e.split()) & held]
+def test_part_knowledge_holds_no_probe_of_the_kind_path():
+    """The kind path's probes stay unknown, so that the tests below exercise it."""
+    names = {e for k in load_part_knowledge().values() for e in k.examples}
+    kb = load_knowledge_base()
+    assert not [p for p in UNKNOWN_PROBES if p in names or kb.canonical(p) is not None]
     dev = {normalise_label(o) for _, _, o, _ in DEV_UNKNOWN}
-    assert not dev & set(examples) and not dev & _heldout_unknown_names()
+    assert set(UNKNOWN_PROBES) <= dev | {"power drill"}
 
 
 def test_part_knowledge_categories_exist_and_kinds_are_checked():
