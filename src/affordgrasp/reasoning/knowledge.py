@@ -43,8 +43,11 @@ plates" is not "unscrew a plate").
 
 from __future__ import annotations
 
+import hashlib
 import os
+import tempfile
 import threading
+from pathlib import Path
 from collections.abc import Sequence
 from dataclasses import dataclass
 from typing import Any
@@ -209,6 +212,13 @@ class KnowledgeReasonerConfig:
     object_margin: float = 0.1
     #: at most this many objects lend an unknown label their uses (0: none, only the kinds' frames)
     object_k: int = 3
+    #: keep the embeddings of the knowledge base and part knowledge (one batch, about 20 s on one
+    #: thread) in a file of ``cache_dir`` keyed by the model and every text, so that a later process
+    #: loads them instead (the same vectors); False: embed on every start
+    embedding_cache: bool = True
+    #: folder of that file (default None: $AFFORDGRASP_CACHE_DIR, else $XDG_CACHE_HOME/affordgrasp,
+    #: else ~/.cache/affordgrasp)
+    cache_dir: str | None = None
 
     def __post_init__(self) -> None:
         if not 0.0 <= float(self.mention_bonus) <= 2.0:
@@ -328,7 +338,7 @@ class KnowledgeReasoner:
         uses_start = len(texts)
         object_uses = list(dict.fromkeys(p for _, u in self._uses_of.values() for p in u))
         texts.extend(object_uses)
-        emb = self._encode(texts)  # one batch for the whole knowledge base and part knowledge
+        emb = self._kb_batch(texts)  # one batch for the whole knowledge base and part knowledge
         self._use_emb = {c: emb[a:b] for c, (a, b) in spans.items()}
         self._name_emb = emb[names_start:kinds_start]
         self._kind_emb = emb[kinds_start:uses_start]
@@ -337,6 +347,39 @@ class KnowledgeReasoner:
                                    if c is None and n in self._uses_of], dtype=np.int64)
         heads = {n.split()[-1] for _, n, _ in self._kind_rows if n}
         self._heads = sorted((h for h in heads if len(h) >= _MIN_CLOSED_HEAD), key=lambda h: (-len(h), h))
+
+    def _kb_batch(self, texts: list[str]) -> np.ndarray:
+        """``_encode(texts)``, through the embedding cache file when it is on: the file holds exactly
+        the array that ``_encode`` returned for these texts through this model, so results do not
+        change; a missing, unreadable or mismatched file is embedded anew and rewritten."""
+        if not self.config.embedding_cache:
+            return self._encode(texts)
+        path = self._cache_file(texts)
+        if path is not None:
+            try:
+                emb = np.load(path, allow_pickle=False)
+                if emb.dtype == np.float32 and emb.ndim == 2 and emb.shape[0] == len(texts):
+                    return emb
+            except (OSError, ValueError):
+                pass
+        emb = self._encode(texts)
+        if path is not None:
+            _save_atomic(path, emb)
+        return emb
+
+    def _cache_file(self, texts: list[str]) -> Path | None:
+        """The cache file of this batch: its name hashes the model (path, device, the sizes of its
+        files) and the texts in order. None when the model folder cannot be read."""
+        model = Path(self.model_path or default_model_path())
+        try:
+            files = sorted((str(f.relative_to(model)), f.stat().st_size) for f in model.rglob("*") if f.is_file())
+        except OSError:
+            return None
+        h = hashlib.sha256()
+        h.update(repr((str(model.resolve()), self.device, files)).encode())
+        for t in texts:
+            h.update(t.encode("utf-8") + b"\0")
+        return _cache_dir(self.config.cache_dir) / f"knowledge-{h.hexdigest()[:32]}.npy"
 
     def _text_embeddings(self, texts: Sequence[str]) -> np.ndarray:
         missing = [t for t in dict.fromkeys(texts) if t not in self._text_emb]
@@ -618,6 +661,32 @@ class KnowledgeReasoner:
             why_part += f" ({aff})"
         return Affordance(task=task, object=best.label, part=part, affordance=aff,
                           reasoning=f"{why_task}; {why_obj}; {why_part}")
+
+
+def _cache_dir(configured: str | None) -> Path:
+    if configured:
+        return Path(configured)
+    if os.environ.get("AFFORDGRASP_CACHE_DIR"):
+        return Path(os.environ["AFFORDGRASP_CACHE_DIR"])
+    base = os.environ.get("XDG_CACHE_HOME") or os.path.join(os.path.expanduser("~"), ".cache")
+    return Path(base) / "affordgrasp"
+
+
+def _save_atomic(path: Path, emb: np.ndarray) -> None:
+    """Write ``emb`` to ``path`` through a temporary file and a rename, so that a reader never sees
+    half a file; a folder that cannot be written only costs the next process the embedding time."""
+    try:
+        path.parent.mkdir(parents=True, exist_ok=True)
+        fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=path.name, suffix=".tmp")
+        try:
+            with os.fdopen(fd, "wb") as f:
+                np.save(f, np.ascontiguousarray(emb, dtype=np.float32), allow_pickle=False)
+            os.replace(tmp, path)
+        except BaseException:
+            Path(tmp).unlink(missing_ok=True)
+            raise
+    except OSError:
+        pass
 
 
 def _head_noun(t: str) -> str:
