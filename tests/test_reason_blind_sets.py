@@ -1,17 +1,17 @@
-"""The blind held-out instruction sets 4 to 8 (data/instructions_heldout4.jsonl ...
-instructions_heldout8.jsonl), fresh blind measurements of the knowledge reasoner.
+"""The blind held-out instruction sets 4 to 9 (data/instructions_heldout4.jsonl ...
+instructions_heldout9.jsonl), fresh blind measurements of the knowledge reasoner.
 
 Each set was written blind, by hand, by someone who did not run the reasoner on it and did not read
 the reasoner's code (affordgrasp.reasoning) or its knowledge files (knowledge_base.json,
 part_knowledge.json). Only the format, the part names and the wording of the older sets were read,
 so that no line repeats or closely rewords one of theirs. Half of the lines ask for one of the
 benchmark's 13 categories (4 or 5 each), half for an everyday object outside them (kitchen,
-bathroom, home, office, crafts, garden, workshop, sport, toys, pets, travel, car, baby care), mostly
-objects that the earlier blind sets do not ask for. Every line states a need or a situation rather
-than naming the object, among distractors that are often on the same topic; one object in view is
-the sensible choice. Written: heldout4 on 2026-12-15, heldout5, heldout6, heldout7 and heldout8 on
-2026-12-20. The README says which of them were read afterwards to change the reasoner (then they
-are blind no longer).
+bathroom, home, office, crafts, garden, workshop, sport, toys, pets, travel, car, baby care,
+laundry, medicine cabinet), mostly objects that the earlier blind sets do not ask for. Every line
+states a need or a situation rather than naming the object, among distractors that are often on
+the same topic; one object in view is the sensible choice. Written: heldout4 on 2026-12-15,
+heldout5, heldout6, heldout7 and heldout8 on 2026-12-20, heldout9 on 2026-12-23. The README says
+which of them were read afterwards to change the reasoner (then they are blind no longer).
 
 These tests check the form of each set against the sets before it; they hold no accuracy figure.
 The sets are read with json (tests/instruction_sets.py), not with the reasoner's loaders."""
@@ -23,7 +23,7 @@ from collections import Counter
 import pytest
 from instruction_sets import CATEGORIES, KEYS, close_paraphrases, norm, parts_seen, read_set, shared_lines, words
 
-BLIND = (4, 5, 6, 7, 8)
+BLIND = (4, 5, 6, 7, 8, 9)
 
 
 def _name(n: int) -> str:
