@@ -57,7 +57,8 @@ def test_unknown_label_can_be_chosen(reasoner):
 def test_modal_can_is_not_a_mention(reasoner, instruction, obj):
     aff = reasoner.reason(instruction, candidates=["ball", "block", "can", "cup", "scissors"])
     assert aff.object == obj, aff.reasoning
-    assert ("bonus" in aff.reasoning) == (obj == "can")
+    named = "bonus" in aff.reasoning or "only as part of the situation" in aff.reasoning
+    assert named == (obj == "can")  # "open a can of soup": the can is named as what is opened
 
 
 def test_without_candidates_all_categories(reasoner):
@@ -156,6 +157,13 @@ def test_request_and_context_mentions():
     assert how("my trousers are creased from the suitcase", "suitcase") == "context"
     assert how("I am thirsty", "cup") is None
     assert how("so I can drink", "can") is None                           # a modal, not the noun
+    # the cue governs another verb, or the name is what goes in: the thing is the material, not the tool
+    assert how("I'd like to saute these mushrooms in butter", "mushrooms") == "context"
+    assert how("I'd like my eggs fried in butter", "eggs") == "context"
+    assert how("I want my cereal with cold milk", "milk") == "context"
+    assert how("toss the salad leaves with some dressing", "dressing") == "context"
+    assert how("stir it with the wooden spoon", "spoon") == "request"
+    assert how("I want the eggs", "eggs") == "request"
 
 
 @pytest.mark.parametrize("instruction, obj", [
@@ -176,4 +184,13 @@ def test_context_bonus_option(reasoner):
     aff = old.reason("the pan on the stove has caught fire", candidates=["pan", "fire extinguisher", "cup"])
     assert aff.object == "pan" and "only as part of the situation" in aff.reasoning, aff.reasoning
     with pytest.raises(InputError, match="context_bonus"):
-        KnowledgeReasoner(context_bonus=-1)
+        KnowledgeReasoner(context_bonus=-3)
+
+
+def test_an_object_named_as_the_material_loses_to_the_vessel(reasoner):
+    """The named food is what goes in: a penalty (context_bonus < 0), and the reasoning says so."""
+    aff = reasoner.reason("I want my cereal with cold milk", candidates=["milk", "bowl", "fork"])
+    assert aff.object == "bowl", aff.reasoning
+    aff = reasoner.reason("the cheese needs slicing", candidates=["cheese", "plate"])
+    if aff.object == "cheese":
+        assert "less)" in aff.reasoning
