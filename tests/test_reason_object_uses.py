@@ -38,8 +38,9 @@ def test_shipped_uses_cover_many_everyday_objects_outside_the_knowledge_base():
     kinds = load_part_knowledge()
     names = [n for k in kinds.values() for n in k.uses]
     assert len(names) >= 200
-    # an object with uses of its own is not a knowledge-base category by name: the category would win
-    assert not [n for n in names if kb.canonical(n) is not None]
+    # an object with uses of its own is not a knowledge-base category's own name or alias (a head noun
+    # may be one: the reasoner takes the part knowledge's "sanding block" before the category block)
+    assert not [n for n in names if kb.canonical(n) is not None and n in kb.categories[kb.canonical(n)].names()]
     assert all(len(u) >= 1 for k in kinds.values() for u in k.uses.values())
 
 

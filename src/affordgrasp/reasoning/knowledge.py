@@ -395,9 +395,14 @@ class KnowledgeReasoner:
     # ------------------------------------------------------------------ labels
     def categorise(self, label: str) -> str | None:
         """The known category of a free-text label (names/aliases first, then the embedding of
-        the label against the category names above ``label_threshold``), None when unknown."""
+        the label against the category names above ``label_threshold``), None when unknown. A name
+        the part knowledge gives uses of its own is that object, unless it is a category's own name or alias: its
+        head noun or its embedding does not make it the category ("tennis racket" is no tennis
+        ball, "ice scraper" no spatula, "sanding block" no block)."""
         cat = self.kb.canonical(label)
         t = normalise_label(label)
+        if t in self._uses_of and (cat is None or t not in self.kb.categories[cat].names()):
+            return None
         if cat is not None:
             return None if self._generic_head(cat, t) else cat
         if not t:
