@@ -164,6 +164,11 @@ def test_request_and_context_mentions():
     assert how("toss the salad leaves with some dressing", "dressing") == "context"
     assert how("stir it with the wooden spoon", "spoon") == "request"
     assert how("I want the eggs", "eggs") == "request"
+    # the name's plural or singular names it too, a verb does not
+    assert how("dry the wet plates on the rack", "plate") == "context"
+    assert how("the battery flap is stuck", "batteries") == "context"
+    assert how("pass me two plates", "plate") == "request"
+    assert how("there's a stray strand, snip it off", "snips") is None
 
 
 @pytest.mark.parametrize("instruction, obj", [

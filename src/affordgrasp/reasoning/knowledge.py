@@ -715,6 +715,9 @@ _REQUEST_CUES = frozenset({"hand", "pass", "give", "bring", "fetch", "get", "gra
                            "take", "need", "want", "like", "use", "using", "with", "find", "where", "where's",
                            "lend", "borrow", "pick", "have", "reach", "carry"})
 _REQUEST_WINDOW = 4
+# words after a verb, not after a noun: another form of a name before one of them is the verb
+_VERB_OBJECTS = frozenset({"it", "them", "me", "us", "him", "her", "this", "that", "these", "those", "off", "up",
+                           "out", "down", "away", "round", "around"})
 _DETERMINERS = frozenset({"a", "an", "the", "my", "your", "his", "her", "our", "their", "this", "that", "its"})
 # words in -ed after a name that are no participle ("the spoon instead")
 _NOT_PARTICIPLES = frozenset({"instead", "indeed", "bed", "shed", "red", "need", "seed", "speed", "feed"})
@@ -763,13 +766,25 @@ def _is_request(words: list[str], i: int, n: int) -> bool:
     return True
 
 
+def _same_noun(word: str, name: str) -> bool:
+    """``word`` is ``name`` or its plural or singular ("plates" names a plate, "battery" batteries)."""
+    if word == name or word in singular_forms(name) or name in singular_forms(word):
+        return True
+    return (len(word) > 3 and word.endswith("y") and name == word[:-1] + "ies") or (
+        len(name) > 3 and name.endswith("y") and word == name[:-1] + "ies")
+
+
 def _mention_positions(words: list[str], seq: list[str]) -> list[int]:
-    """Where ``seq`` occurs in ``words`` as a noun phrase (a name in ``_FUNCTION_WORD_NAMES`` needs a
-    noun marker before it or "of" after it: "a can of soup" yes, "so I can drink" no)."""
+    """Where ``seq`` occurs in ``words`` as a noun phrase, its last word in the singular or the plural
+    (a name in ``_FUNCTION_WORD_NAMES`` needs a noun marker before it or "of" after it: "a can of soup"
+    yes, "so I can drink" no)."""
     n = len(seq)
     out = []
     for i in range(len(words) - n + 1):
-        if n == 0 or words[i:i + n] != seq:
+        if n == 0 or words[i:i + n - 1] != seq[:-1] or not _same_noun(words[i + n - 1], seq[-1]):
+            continue
+        after = words[i + n] if i + n < len(words) else ""
+        if words[i + n - 1] != seq[-1] and after in _VERB_OBJECTS:  # "snip it off" names no snips
             continue
         if n == 1 and seq[0] in _FUNCTION_WORD_NAMES:
             before = words[i - 1] if i > 0 else ""
