@@ -117,9 +117,13 @@ def test_new_option_errors():
 
 
 def test_word_bonus_is_explained(reasoner):
-    aff = reasoner.reason("water the seedlings on the windowsill", candidates=["watering can", "bowl", "scissors"])
-    assert aff.object == "watering can" and "names words of its label" in aff.reasoning, aff.reasoning
     from affordgrasp.reasoning.knowledge import KnowledgeReasoner
+
+    aff = KnowledgeReasoner(word_bonus=0.15).reason("water the seedlings on the windowsill",
+                                                    candidates=["watering can", "bowl", "scissors"])
+    assert aff.object == "watering can" and "names words of its label" in aff.reasoning, aff.reasoning
+    assert reasoner.reason("water the seedlings on the windowsill",  # the default: its uses suffice
+                           candidates=["watering can", "bowl", "scissors"]).object == "watering can"
 
     plain = KnowledgeReasoner(word_bonus=0.0).reason("water the seedlings on the windowsill",
                                                      candidates=["watering can", "bowl", "scissors"])

@@ -203,8 +203,12 @@ class KnowledgeReasonerConfig:
     score_margin: float = 0.05
     #: added to a candidate's score, times the share of its label's content words that the
     #: instruction names in another form of the same word or as part of a compound ("water" ->
-    #: watering can, "brush my teeth" -> toothbrush, "play tennis" -> tennis racket); in [0, 2]
-    word_bonus: float = 0.15
+    #: watering can, "brush my teeth" -> toothbrush, "play tennis" -> tennis racket); in [0, 2].
+    #: Off by default since the part knowledge gives most everyday objects uses of their own, whose
+    #: embeddings already see the shared word: the bonus then made the container or the material win
+    #: ("honey jar" for "something warm with honey in it", "tea bag", "pickle jar"); 0 instead of
+    #: 0.15 gained 13 of 720 lines of heldout3-8 and lost none of instructions, heldout, heldout2
+    word_bonus: float = 0.0
     #: weight in [0, 1] of the agreement of a use phrase's verb with the instruction's action verb in
     #: that phrase's match (0: the sentence embeddings alone)
     verb_weight: float = 0.35
