@@ -47,9 +47,9 @@ import hashlib
 import os
 import tempfile
 import threading
-from pathlib import Path
 from collections.abc import Sequence
 from dataclasses import dataclass
+from pathlib import Path
 from typing import Any
 
 import numpy as np
