@@ -1,17 +1,13 @@
 import os
-import shutil
-import tempfile
 
 import pytest
 
 os.environ.setdefault("OMP_NUM_THREADS", "1")
 os.environ.setdefault("HF_HUB_OFFLINE", "1")
 os.environ.setdefault("TOKENIZERS_PARALLELISM", "false")
-# the knowledge reasoner's embedding cache file: one folder for this test session (command-line
-# tests in child processes share it), not the user's ~/.cache; removed at the end
-_CACHE_DIR = None
-if "AFFORDGRASP_CACHE_DIR" not in os.environ:
-    _CACHE_DIR = os.environ["AFFORDGRASP_CACHE_DIR"] = tempfile.mkdtemp(prefix="affordgrasp-test-cache-")
+# the knowledge reasoner's embedding cache file is where the user's is ($AFFORDGRASP_CACHE_DIR, else
+# ~/.cache/affordgrasp): it holds exactly the vectors the model computes for the shipped knowledge,
+# so sharing it changes no result and spares every test session the ~50 s of embedding it
 
 try:
     import torch
@@ -48,10 +44,3 @@ def _knowledge_embeddings_once():
     KnowledgeReasoner._encode = _encode
     yield
     KnowledgeReasoner._encode = original
-
-
-@pytest.fixture(autouse=True, scope="session")
-def _remove_test_cache_dir():
-    yield
-    if _CACHE_DIR is not None:
-        shutil.rmtree(_CACHE_DIR, ignore_errors=True)
