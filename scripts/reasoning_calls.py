@@ -23,10 +23,6 @@ from collections import defaultdict
 from pathlib import Path
 
 
-def _records(path: Path) -> list[dict]:
-    return [json.loads(line) for line in path.read_text(encoding="utf-8").splitlines() if line.strip()]
-
-
 def _call(rec: dict) -> tuple[str, tuple[str, ...]] | None:
     if (rec.get("backends") or {}).get("reasoner") != "knowledge" or not rec.get("instruction"):
         return None
@@ -43,9 +39,10 @@ def main(argv: list[str] | None = None) -> int:
     args = ap.parse_args(argv)
     if args.drop_changed and len(args.episodes) != 1:
         ap.error("--drop-changed takes one episodes file")
+    from affordgrasp.bench.runner import read_episodes
     from affordgrasp.reasoning.knowledge import KnowledgeReasoner
 
-    files = {p: _records(p) for p in args.episodes}
+    files = {p: read_episodes(p) for p in args.episodes}
     recorded: dict[tuple, set[tuple[str, str]]] = defaultdict(set)
     for recs in files.values():
         for r in recs:
