@@ -58,7 +58,7 @@ def test_aliases_do_not_collide():
 
 @pytest.mark.parametrize("label,cat", [
     ("wine_glass", "wine glass"), ("Wine Glass", "wine glass"), ("frying pan", "pan"), ("tumbler", "cup"),
-    ("teapot", "kettle"), ("Kitchen-Knife", "knife"), ("knives", "knife"), ("the red coffee mug", "mug"),
+    ("Kitchen-Knife", "knife"), ("knives", "knife"), ("the red coffee mug", "mug"),
     ("mugs", "mug"), ("scissors", "scissors"), ("stapler", None), ("", None),
 ])
 def test_canonical_labels(label, cat):

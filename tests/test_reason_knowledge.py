@@ -167,6 +167,10 @@ def test_request_and_context_mentions():
     assert how("I want my cereal with cold milk", "milk") == "context"
     assert how("toss the salad leaves with some dressing", "dressing") == "context"
     assert how("stir it with the wooden spoon", "spoon") == "request"
+    # "with" before a possessive, "a" or a bare noun: company or what is used up, not the tool asked for
+    assert how("my wife would like some of the merlot with her steak", "steak") == "context"
+    assert how("we're at the park with a fresh loaf, cut us some pieces", "loaf") == "context"
+    assert how("we're doing target shooting with arrows", "arrows") == "context"
     assert how("I want the eggs", "eggs") == "request"
     # the name's plural or singular names it too, a verb does not
     assert how("dry the wet plates on the rack", "plate") == "context"

@@ -51,6 +51,10 @@ class Category:
     task_part: str
     uses: tuple[str, ...]
     distractor: bool
+    #: the part to hold when handing the object over handle first (the knife's blade), None when it has none
+    handover_part: str | None = None
+    #: whether asking to pass it "safely" means handle first (a sharp object: knife, scissors)
+    sharp: bool = False
 
     def names(self) -> tuple[str, ...]:
         """The category name and its aliases, normalised."""
@@ -82,6 +86,18 @@ class ObjectKind:
     #: uses of particular objects of this kind (normalised name -> use phrases, no "{name}"); each such
     #: object is also one of ``examples``
     uses: dict[str, tuple[str, ...]] = field(default_factory=dict)
+    #: objects of this kind held by another part than the kind's (normalised name -> part: a squash
+    #: racket of the long-handled implements is held by its grip); each is one of ``examples``
+    parts: dict[str, str] = field(default_factory=dict)
+    #: the affordance of each such part (the part knowledge's ``part_affordances``)
+    part_affordances: dict[str, str] = field(default_factory=dict)
+
+    def part_of(self, name: str) -> tuple[str, str]:
+        """The part to hold an object of this kind named ``name`` (normalised) by, and its affordance."""
+        part = self.parts.get(name)
+        if part is None or part == self.part:
+            return self.part, self.affordance
+        return part, self.part_affordances[part]
 
 
 class KnowledgeBase:
@@ -172,11 +188,18 @@ def parse_knowledge_base(doc: dict[str, Any]) -> KnowledgeBase:
             parts = {p: Part(p, str(v["affordance"]), tuple(v.get("aliases", ()))) for p, v in c["parts"].items()}
             cat = Category(name=name, aliases=tuple(c.get("aliases", ())), description=str(c.get("description", "")),
                            parts=parts, task_part=str(c["task_part"]), uses=tuple(c["uses"]),
-                           distractor=bool(c.get("distractor", False)))
+                           distractor=bool(c.get("distractor", False)),
+                           handover_part=str(c["handover_part"]) if c.get("handover_part") is not None else None,
+                           sharp=bool(c.get("sharp", False)))
         except (KeyError, TypeError, AttributeError) as e:
             raise InputError(f"knowledge base: category {name!r} is malformed ({e})") from None
         if cat.task_part not in parts:
             raise InputError(f"knowledge base: category {name!r}: task_part {cat.task_part!r} is not one of its parts")
+        if cat.handover_part is not None and (cat.handover_part not in parts or cat.handover_part == cat.task_part):
+            raise InputError(f"knowledge base: category {name!r}: handover_part {cat.handover_part!r} must be one of "
+                             "its parts other than the task part")
+        if cat.sharp and cat.handover_part is None:
+            raise InputError(f"knowledge base: category {name!r} is sharp but has no handover_part")
         if not cat.uses:
             raise InputError(f"knowledge base: category {name!r} has no uses")
         out[name] = cat
@@ -188,17 +211,24 @@ def parse_part_knowledge(doc: dict[str, Any]) -> dict[str, ObjectKind]:
     kinds = doc.get("kinds") if isinstance(doc, dict) else None
     if not isinstance(kinds, dict) or not kinds:
         raise InputError("part knowledge: 'kinds' must be a non-empty object")
+    affordances = doc.get("part_affordances", {})
+    if not isinstance(affordances, dict) or not all(
+            isinstance(p, str) and isinstance(a, str) and p.strip() and a.strip() for p, a in affordances.items()):
+        raise InputError("part knowledge: 'part_affordances' must map part names to affordance sentences")
+    affordances = {p.strip(): a.strip() for p, a in affordances.items()}
     out: dict[str, ObjectKind] = {}
     owner: dict[str, str] = {}  # example name -> its kind
     for name, k in kinds.items():
         try:
             uses = _object_uses(name, k.get("uses", {}))
+            parts = {normalise_label(o): str(p).strip() for o, p in k.get("parts", {}).items()}
             kind = ObjectKind(name=str(name), description=str(k.get("description", "")), part=str(k["part"]).strip(),
                               affordance=str(k["affordance"]).strip(),
                               categories=tuple(str(c) for c in k.get("categories", ())),
                               examples=tuple(dict.fromkeys([normalise_label(e) for e in k.get("examples", ())]
                                                            + list(uses))),
-                              frames=tuple(str(f) for f in k.get("frames", ())), uses=uses)
+                              frames=tuple(str(f) for f in k.get("frames", ())), uses=uses, parts=parts,
+                              part_affordances=affordances)
         except (KeyError, TypeError, AttributeError) as e:
             raise InputError(f"part knowledge: kind {name!r} is malformed ({e})") from None
         for e in kind.examples:
@@ -206,6 +236,11 @@ def parse_part_knowledge(doc: dict[str, Any]) -> dict[str, ObjectKind]:
                 raise InputError(f"part knowledge: {e!r} is an example of both {owner[e]!r} and {kind.name!r}")
         if not kind.part or not kind.affordance:
             raise InputError(f"part knowledge: kind {name!r} needs a non-empty 'part' and 'affordance'")
+        for o, p in kind.parts.items():
+            if o not in kind.examples:
+                raise InputError(f"part knowledge: kind {name!r}: 'parts' names {o!r}, which is not one of its objects")
+            if p != kind.part and p not in affordances:
+                raise InputError(f"part knowledge: kind {name!r}: part {p!r} of {o!r} has no 'part_affordances' entry")
         if not any(kind.examples) and not kind.categories:
             raise InputError(f"part knowledge: kind {name!r} has neither examples nor categories")
         for f in kind.frames:
