@@ -140,6 +140,12 @@ def test_action_verb():
     assert verb("let's clink glasses") == "clink" and verb("let me stir the risotto") == "stir"
     assert verb("my hair is soaking wet") is None and verb("I am thirsty") is None
     assert verb("put the tulips in water") is None and verb("hand me the knife") is None  # light verbs
+    # with the text: the imperative that opens a later clause; an opening preposition is no verb
+    t = "the guy line on the tent is tangled beyond saving, cut the rope through"
+    assert verb(t) is None and _action_verb(words_of(t), t) == "cut"
+    t = "after the match I'm parched, pour me some water"
+    assert _action_verb(words_of(t), t) == "pour" and verb("after the match, grab me the water") is None
+    assert _action_verb(words_of("the eggs are done, fried nicely"), "the eggs are done, fried nicely") is None
     with pytest.raises(InputError, match="verb_weight"):
         from affordgrasp.reasoning.knowledge import KnowledgeReasoner
 

@@ -45,6 +45,7 @@ from __future__ import annotations
 
 import hashlib
 import os
+import re
 import tempfile
 import threading
 from collections.abc import Sequence
@@ -527,7 +528,8 @@ class KnowledgeReasoner:
         self._ensure_kb_embeddings()
         q = self._encode([instruction])[0]
         q_words = words_of(instruction)
-        return [self._score(label, q, q_words) for label in labels]
+        verb = _action_verb(q_words, instruction) if self.verb_weight > 0 else None
+        return [self._score(label, q, q_words, verb) for label in labels]
 
     def _candidate_labels(self, candidates: Sequence[str] | None) -> list[str]:
         if candidates is None:
@@ -544,7 +546,7 @@ class KnowledgeReasoner:
             raise InputError("no candidate objects given (the list of object labels in view is empty)")
         return labels
 
-    def _score(self, label: str, q: np.ndarray, q_words: list[str]) -> _Scored:
+    def _score(self, label: str, q: np.ndarray, q_words: list[str], verb: str | None) -> _Scored:
         cat_name = self.categorise(label)
         if cat_name is not None:
             cat = self.kb.categories[cat_name]
@@ -568,7 +570,7 @@ class KnowledgeReasoner:
             names = {t}
         how = _mention(q_words, [n.split() for n in names if n])
         sims = emb @ q
-        fit = self._verb_agreement(q_words, phrases, sims)
+        fit = self._verb_agreement(verb, phrases, sims)
         j = int(np.argmax(fit))
         if how == "request":
             bonus = self.mention_bonus
@@ -615,13 +617,13 @@ class KnowledgeReasoner:
             out.append(self._kind_rows[int(self._use_rows[i])][1])
         return out
 
-    def _verb_agreement(self, q_words: list[str], phrases: list[str], sims: np.ndarray) -> np.ndarray:
+    def _verb_agreement(self, verb: str | None, phrases: list[str], sims: np.ndarray) -> np.ndarray:
         """The phrases' similarities to the instruction, each mixed (``verb_weight``) with the similarity
-        of its verb (its first word) to the instruction's action verb, when both have one: a sentence
-        embedding weighs the nouns heavily, so "wash the greasy plates" is close to "unscrew a plate";
-        the verbs (wash / unscrew) tell the action apart. Phrases without a verb keep their similarity."""
-        verb = _action_verb(q_words) if self.verb_weight > 0 else None
-        if verb is None:
+        of its verb (its first word) to the instruction's action verb ``verb`` (``_action_verb``), when
+        both have one: a sentence embedding weighs the nouns heavily, so "wash the greasy plates" is close
+        to "unscrew a plate"; the verbs (wash / unscrew) tell the action apart. Phrases without a verb
+        keep their similarity."""
+        if verb is None or self.verb_weight <= 0:
             return sims
         heads = [w[0] if w and w[0] not in _NOT_VERBS and w[0] not in _LIGHT_VERBS else None
                  for w in (words_of(p) for p in phrases)]
@@ -847,21 +849,41 @@ _SUBJECTS = frozenset({"i", "i'm", "i'd", "i've", "i'll", "we", "we're", "we'd",
                        "could", "would", "will", "please", "let's", "lets", "let", "time", "is", "are", "a", "an"})
 
 
-def _action_verb(q_words: list[str]) -> str | None:
+# first words of an instruction that are no verb: conjunctions, prepositions, times, interjections
+_OPENERS = frozenset({"after", "before", "when", "while", "since", "because", "if", "once", "as", "during", "on",
+                      "in", "at", "now", "tonight", "today", "tomorrow", "oh", "ok", "okay", "right", "hey", "sorry",
+                      "so", "and", "but", "our", "his", "her", "their", "your", "what", "how", "why", "who",
+                      "everyone", "someone", "nobody", "dad", "mum", "mom", "grandma", "grandpa", "grandad"})
+# words after an imperative verb that begins a later clause ("..., cut the rope through")
+_CLAUSE_OBJECTS = frozenset({"the", "a", "an", "my", "your", "his", "her", "our", "their", "this", "that", "these",
+                             "those", "it", "them", "me", "us", "him", "some", "up", "off", "out"})
+
+
+def _action_verb(q_words: list[str], text: str | None = None) -> str | None:
     """The instruction's action verb: its first word when it is an imperative ("wash the plates"),
     after "let's" / "let me", else the word after the first "to" ("I want to play tennis", "I have to
-    walk"); None when neither or when it is a light verb ("put", "take": they say little by themselves)
-    ("my hair is wet")."""
+    walk"), else, given the instruction's ``text``, the first word of a later clause (after a comma,
+    semicolon or full stop) that reads as an imperative: followed by an object word ("the tent's
+    guy line is tangled, cut the rope through"); None when none or when it is a light verb ("put",
+    "take": they say little by themselves) ("my hair is wet")."""
     words = [w for w in q_words if w != "please"]
     if words[:1] in (["let's"], ["lets"]):  # "let's clink glasses", "let me stir the risotto"
         words = words[1:]
     elif words[:2] in (["let", "me"], ["let", "us"]):
         words = words[2:]
-    if words and words[0] not in _SUBJECTS and words[0] not in _PLAIN_WORDS - _LIGHT_VERBS:
+    if words and words[0] not in _SUBJECTS and words[0] not in _PLAIN_WORDS - _LIGHT_VERBS \
+            and words[0] not in _OPENERS:
         verb = words[0]
     else:
         verb = next((words[i + 1] for i, w in enumerate(words[:-1])
                      if w == "to" and words[i + 1] not in _NOT_VERBS and words[i + 1] not in _SUBJECTS), None)
+    if verb is None and text:
+        for clause in re.split(r"[,;:.!?]", text)[1:]:
+            cw = [w for w in words_of(clause) if w != "please"]
+            if (len(cw) >= 2 and cw[1] in _CLAUSE_OBJECTS and cw[0] not in _SUBJECTS and cw[0] not in _PLAIN_WORDS
+                    and cw[0] not in _OPENERS and not cw[0].endswith(("ed", "ing", "s"))):
+                verb = cw[0]
+                break
     return None if verb in _LIGHT_VERBS else verb
 
 
