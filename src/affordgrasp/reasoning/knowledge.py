@@ -8,7 +8,9 @@ instruction asks for by name ("hand me the hammer", "I need pliers") gets a bonu
 it names only as part of the situation or as the material that goes in ("the pan on the stove
 has caught fire", "my cereal with cold milk") a small penalty (``context_bonus``). The part is the
 category's part to hold for use (``task_part``) unless the instruction names a real part of it
-with a grasp cue ("by the blade", "holding the stem").
+with a grasp cue ("by the blade", "holding the stem", "unscrew the lid"), or asks to hand it over
+handle first ("handle first", "handle towards me", for a sharp category "safely"): then the robot
+holds the category's ``handover_part`` (the knife's blade) and leaves the handle to the person.
 
 Candidate labels may be free text: they are normalised to a known category by
 name/alias ("Wine_Glass", "frying pan", "kitchen knife"), else by embedding
@@ -25,10 +27,11 @@ names an object of its own and is treated as unknown; aliases ("tin can") stay t
 
 Many objects of the part knowledge have uses of their own ("pencil": "jot down a phone number",
 "lip balm": "my lips are chapped"). Such an object, named as a candidate, is scored on its own uses
-and takes its kind's part; an unknown label whose name is close to such objects (``object_threshold``,
-``object_margin``, at most ``object_k``; a compound mixed with its head noun's similarity, so that a
-"cereal box" is no cereal) borrows their uses besides its kind's frames ("biro" -> the uses of a
-pencil). A one-word label that ends in a head noun of the part knowledge's names is a closed
+and takes its own part when the part knowledge gives it one (``parts``: a squash racket is held by its
+grip in a kind held by the handle), else its kind's; an unknown label whose name is close to such
+objects (``object_threshold``, ``object_margin``, at most ``object_k``; a compound mixed with its head
+noun's similarity, so that a "cereal box" is no cereal) borrows their uses besides its kind's frames
+("biro" -> the uses of a pencil). A one-word label that ends in a head noun of the part knowledge's names is a closed
 compound of that head ("toothbrush" -> brush, "flashlight" -> light).
 
 Three corrections to the plain cosine similarity: a kind's name score is the mean of its
