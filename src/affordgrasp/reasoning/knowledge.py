@@ -31,8 +31,8 @@ and takes its own part when the part knowledge gives it one (``parts``: a squash
 grip in a kind held by the handle), else its kind's; an unknown label whose name is close to such
 objects (``object_threshold``, ``object_margin``, at most ``object_k``; a compound mixed with its head
 noun's similarity, so that a "cereal box" is no cereal) borrows their uses besides its kind's frames
-("biro" -> the uses of a pencil). A one-word label that ends in a head noun of the part knowledge's names is a closed
-compound of that head ("toothbrush" -> brush, "flashlight" -> light).
+("biro" -> the uses of a pencil). A one-word label that ends in a head noun of the part knowledge's
+names is a closed compound of that head ("toothbrush" -> brush, "flashlight" -> light).
 
 Three corrections to the plain cosine similarity: a kind's name score is the mean of its
 ``name_k`` closest names, and only kinds whose name score is close to the best (``use_margin``,
@@ -518,21 +518,16 @@ class KnowledgeReasoner:
         if not isinstance(instruction, str) or not instruction.strip():
             raise InputError("the instruction is empty")
         instruction = instruction.strip()
-        scored = self.score_candidates(instruction, candidates)
-        order = sorted(range(len(scored)), key=lambda i: (-scored[i].score, i))
-        best = scored[order[0]]
-        runner_up = scored[order[1]] if len(order) > 1 else None
-        return self._answer(instruction, words_of(instruction), best, runner_up, len(scored))
-
-    def score_candidates(self, instruction: str, candidates: Sequence[str] | None = None) -> list[_Scored]:
-        """Every candidate's score and the evidence for it, in the order given."""
-        instruction = instruction.strip()
         labels = self._candidate_labels(candidates)
         self._ensure_kb_embeddings()
         q = self._encode([instruction])[0]
         q_words = words_of(instruction)
         verb = _action_verb(q_words, instruction) if self.verb_weight > 0 else None
-        return [self._score(label, q, q_words, verb) for label in labels]
+        scored = [self._score(label, q, q_words, verb) for label in labels]
+        order = sorted(range(len(scored)), key=lambda i: (-scored[i].score, i))
+        best = scored[order[0]]
+        runner_up = scored[order[1]] if len(order) > 1 else None
+        return self._answer(instruction, q_words, best, runner_up, len(labels))
 
     def _candidate_labels(self, candidates: Sequence[str] | None) -> list[str]:
         if candidates is None:
@@ -554,7 +549,7 @@ class KnowledgeReasoner:
         if cat_name is not None:
             cat = self.kb.categories[cat_name]
             phrases = list(cat.uses)
-            emb = self._use_emb[cat_name]
+            sims = self._use_emb[cat_name] @ q
             names = set(cat.names()) | {normalise_label(label)}
             kind = None
         else:
@@ -569,12 +564,11 @@ class KnowledgeReasoner:
             if t in self._uses_of:  # an object the part knowledge describes: its own uses, not its kind's frames
                 phrases = phrases[:2]
             phrases = list(dict.fromkeys(phrases + list(lenders)))
-            emb = self._text_embeddings(phrases)
+            sims = self._text_embeddings(phrases) @ q
             names = {t}
-        how = _mention(q_words, [n.split() for n in names if n])
-        sims = emb @ q
         fit = self._verb_agreement(verb, phrases, sims)
         j = int(np.argmax(fit))
+        how = _mention(q_words, [n.split() for n in names if n])
         if how == "request":
             bonus = self.mention_bonus
         elif how == "context":
