@@ -1,5 +1,5 @@
-"""The blind held-out instruction sets 4 to 12 (data/instructions_heldout4.jsonl ...
-instructions_heldout12.jsonl), fresh blind measurements of the knowledge reasoner.
+"""The blind held-out instruction sets 4 to 13 (data/instructions_heldout4.jsonl ...
+instructions_heldout13.jsonl), fresh blind measurements of the knowledge reasoner.
 
 Each set was written blind, by hand, by someone who did not run the reasoner on it and did not read
 the reasoner's code (affordgrasp.reasoning) or its knowledge files (knowledge_base.json,
@@ -12,7 +12,8 @@ states a need or a situation rather than naming the object, among distractors th
 the same topic; one object in view is the sensible choice. Written: heldout4 on 2026-12-15,
 heldout5, heldout6, heldout7 and heldout8 on 2026-12-20, heldout9 and heldout10 on 2026-12-23
 (written at the same time, neither writer saw the other set), heldout11 and heldout12 on 2026-12-23
-(likewise; heldout12 was checked against heldout11 only when both were in). The README says
+(likewise; heldout12 was checked against heldout11 only when both were in), heldout13 on 2026-12-23.
+The README says
 which of them were read afterwards to change the reasoner (then they are blind no longer).
 
 These tests check the form of each set against the sets before it; they hold no accuracy figure.
@@ -25,7 +26,7 @@ from collections import Counter
 import pytest
 from instruction_sets import CATEGORIES, KEYS, close_paraphrases, norm, parts_seen, read_set, shared_lines, words
 
-BLIND = (4, 5, 6, 7, 8, 9, 10, 11, 12)
+BLIND = (4, 5, 6, 7, 8, 9, 10, 11, 12, 13)
 
 
 def _name(n: int) -> str:
