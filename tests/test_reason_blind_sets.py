@@ -1,5 +1,6 @@
-"""The blind held-out instruction sets 4 to 12 (data/instructions_heldout4.jsonl ...
-instructions_heldout12.jsonl), fresh blind measurements of the knowledge reasoner.
+"""The blind held-out instruction sets 4 to 12 and 14 (data/instructions_heldout4.jsonl ...
+instructions_heldout12.jsonl, instructions_heldout14.jsonl), fresh blind measurements of the
+knowledge reasoner.
 
 Each set was written blind, by hand, by someone who did not run the reasoner on it and did not read
 the reasoner's code (affordgrasp.reasoning) or its knowledge files (knowledge_base.json,
@@ -12,7 +13,8 @@ states a need or a situation rather than naming the object, among distractors th
 the same topic; one object in view is the sensible choice. Written: heldout4 on 2026-12-15,
 heldout5, heldout6, heldout7 and heldout8 on 2026-12-20, heldout9 and heldout10 on 2026-12-23
 (written at the same time, neither writer saw the other set), heldout11 and heldout12 on 2026-12-23
-(likewise; heldout12 was checked against heldout11 only when both were in). The README says
+(likewise; heldout12 was checked against heldout11 only when both were in), heldout14 on
+2026-12-23 (written at the same time as heldout13, whose writer it never saw). The README says
 which of them were read afterwards to change the reasoner (then they are blind no longer).
 
 These tests check the form of each set against the sets before it; they hold no accuracy figure.
@@ -23,9 +25,9 @@ from __future__ import annotations
 from collections import Counter
 
 import pytest
-from instruction_sets import CATEGORIES, KEYS, close_paraphrases, norm, parts_seen, read_set, shared_lines, words
+from instruction_sets import CATEGORIES, DATA, KEYS, close_paraphrases, norm, parts_seen, read_set, shared_lines, words
 
-BLIND = (4, 5, 6, 7, 8, 9, 10, 11, 12)
+BLIND = (4, 5, 6, 7, 8, 9, 10, 11, 12, 14)
 
 
 def _name(n: int) -> str:
@@ -34,8 +36,10 @@ def _name(n: int) -> str:
 
 def _older_names(n: int) -> tuple[str, ...]:
     """The sets written before heldout``n``."""
-    return ("instructions.jsonl", "instructions_heldout.jsonl", "instructions_heldout2.jsonl",
-            *(_name(k) for k in range(3, n)))
+    names = ("instructions.jsonl", "instructions_heldout.jsonl", "instructions_heldout2.jsonl",
+             *(_name(k) for k in range(3, n)))
+    # a set written at the same time by another writer may not be in this tree yet
+    return tuple(name for name in names if (DATA / name).exists())
 
 
 @pytest.fixture(scope="module", params=BLIND, ids=[f"heldout{n}" for n in BLIND])
@@ -81,7 +85,7 @@ def test_mix_of_targets(blind):
 
 def test_asks_mostly_for_objects_the_earlier_blind_sets_do_not(blind):
     n, rows, _ = blind
-    earlier = {r["target"] for k in range(3, n) for r in read_set(_name(k))}
+    earlier = {r["target"] for k in range(3, n) if (DATA / _name(k)).exists() for r in read_set(_name(k))}
     unknown = {r["target"] for r in rows if r["target"] not in CATEGORIES}
     assert len(unknown & earlier) < len(unknown) / 3, sorted(unknown & earlier)
 
