@@ -213,3 +213,20 @@ def test_an_object_named_as_the_material_loses_to_the_vessel(reasoner):
     aff = reasoner.reason("the cheese needs slicing", candidates=["cheese", "plate"])
     if aff.object == "cheese":
         assert "less)" in aff.reasoning
+
+
+def test_a_label_is_a_category_only_when_close_to_its_names(reasoner):
+    """Below label_threshold (0.85) lay only wrong matches: a soup pot is no spoon, a salad no bowl."""
+    assert reasoner.categorise("soup pot") is None and reasoner.categorise("salad") is None
+    assert reasoner.categorise("kettle grill") is None
+    assert reasoner.categorise("tea cup") == "cup" and reasoner.categorise("frying-pan") == "pan"
+
+
+def test_the_contents_named_do_not_make_their_container_the_tool(reasoner):
+    """An unknown label with uses or kind frames is scored on those, not on its bare name: the glass
+    whose contents the instruction names does not beat the spoon."""
+    aff = reasoner.reason("my sundae's melting fast and I've got nothing to dig into it with",
+                          candidates=["sundae glass", "napkin", "spoon", "straw"])
+    assert (aff.object, aff.part) == ("spoon", "handle"), aff.reasoning
+    aff = reasoner.reason("I want to use the sundae glass", candidates=["sundae glass", "napkin"])
+    assert aff.object == "sundae glass" and "its kind's uses" in aff.reasoning and "its label" not in aff.reasoning

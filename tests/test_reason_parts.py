@@ -78,6 +78,14 @@ def test_handover_cues():
     assert _handover(pan, words_of("handle first please")) is None            # no handover part
     assert _handover(knife, words_of("I need to cut the bread")) is None
     assert _handover(knife, words_of("the handle is loose")) is None
+    scissors = kb.categories["scissors"]
+    # the part the person gets: after a person and a verb of taking, or any name of the task part first
+    assert _handover(knife, words_of("give it to the chef so she takes it by its handle")) == \
+        "so that the person gets the handle"
+    assert _handover(scissors, words_of("pass them over so he gets the finger holes")) is not None
+    assert _handover(scissors, words_of("give me the scissors finger holes towards me")) is not None
+    assert _handover(knife, words_of("hold the knife by the handle")) is None   # the robot holds the handle
+    assert _handover(knife, words_of("pass me the knife by its handle")) is None
 
 
 @pytest.fixture(scope="module")
@@ -92,6 +100,7 @@ def reasoner():
     ("hand it over handle first, I'm about to slice the loaf", "knife", "blade"),
     ("my son wants to cut out a paper crown, pass them to him safely", "scissors", "blades"),
     ("hand me the knife by the handle", "knife", "handle"),       # a named part wins
+    ("the cook needs the sharp one for the leeks, pass it so she can take it by the handle", "knife", "blade"),
     ("slice the loaf for me", "knife", "handle"),
 ])
 def test_the_reasoner_holds_the_blade_to_hand_a_knife_over(reasoner, instruction, obj, part):

@@ -182,9 +182,11 @@ class KnowledgeReasonerConfig:
     #: mildest of those still lets the named thing win when nothing in view serves better ("open a can
     #: of soup" among a ball, a cup and scissors); in [-2, 2]
     context_bonus: float = -0.25
-    #: cosine similarity above which an unknown label is taken as a known category ("teacup" -> cup
-    #: when not an alias), in (0, 1]
-    label_threshold: float = 0.75
+    #: cosine similarity above which an unknown label is taken as a known category (the names and
+    #: aliases, and compounds of them, are matched before), in (0, 1]. 0.85 rather than 0.75: between
+    #: the two lay only wrong matches ("soup pot" -> spoon, "salad" -> bowl, "kettle grill" -> kettle,
+    #: "wine" -> wine glass, 0.78-0.83); 1 more line of 1617 in the development sets, none fewer
+    label_threshold: float = 0.85
     #: general part knowledge JSON file for labels outside the knowledge base (default None: the
     #: shipped ``data/part_knowledge.json``)
     part_knowledge_path: str | None = None
@@ -558,12 +560,15 @@ class KnowledgeReasoner:
             # the object is scored on: the kinds its name allows (score_margin), so that the instruction
             # cannot make an unrelated label fit by lending it the frames of whatever kind it matches
             kind, frames_of = self._kinds_of(label, q, (self.use_margin, self.score_margin))
-            phrases = [t, f"use the {t}"] + ([f.replace("{name}", t) for f in frames_of.kind.frames] if frames_of
-                                              else [])
+            frames = [f.replace("{name}", t) for f in frames_of.kind.frames] if frames_of else []
             lenders = {p: n for n in reversed(self.lending_objects(t)) for p in self._uses_of[n][1]}
             if t in self._uses_of:  # an object the part knowledge describes: its own uses, not its kind's frames
-                phrases = phrases[:2]
-            phrases = list(dict.fromkeys(phrases + list(lenders)))
+                frames = []
+            # the bare label ("marmalade jar", "use the marmalade jar") only when nothing else describes the
+            # object: an instruction that names the contents or the thing worked on ("a thin layer of
+            # marmalade on the crumpet") is close to the label's words, not to a use, and made that
+            # object beat the tool (6 more of 1617 lines of the development sets, 1 fewer)
+            phrases = list(dict.fromkeys(frames + list(lenders))) or [t, f"use the {t}"]
             sims = self._text_embeddings(phrases) @ q
             names = {t}
         fit = self._verb_agreement(verb, phrases, sims)
@@ -652,7 +657,7 @@ class KnowledgeReasoner:
             task = best.phrase if best.phrase != t else f"use the {t}"
             how = (f"the uses of a {best.lender} in the part knowledge" if best.lender == t else
                    f"the uses of a {best.lender}, whose name is close to it" if best.lender else
-                   "its label" + (" and its kind's uses" if best.kind else ""))
+                   "its label" if best.phrase in (t, f"use the {t}") else "its kind's uses, filled with its name")
             why_task = (f"task: '{task}' - '{best.label}' is not in the knowledge base, so it was scored by the "
                         f"similarity of the instruction to {how} (cosine similarity {best.similarity:.2f})")
             k = best.kind
@@ -683,7 +688,9 @@ class KnowledgeReasoner:
             why_task = (f"task: '{task}' - the use of a {cat.name} that the instruction "
                         f"'{instruction}' matches best (cosine similarity {best.similarity:.2f})")
             named = _named_part(cat, q_words)
-            handover = _handover(cat, q_words) if named is None else None
+            handover = _handover(cat, q_words) if named in (None, cat.task_part) else None
+            if handover is not None:
+                named = None
             if named is not None:
                 part = named
                 why_part = f"part: {part}, named in the instruction as the part to hold"
@@ -926,23 +933,38 @@ def _word_share(q_words: list[str], labels: list[str]) -> float:
 
 _TOWARDS = frozenset({"towards", "toward", "to", "facing"})
 _PERSONS = frozenset({"me", "you", "her", "him", "them", "us"})
+# a person, then a verb of taking: the part named after them is the one the person gets ("so she takes it
+# by its handle", "so he gets the finger holes")
+_RECIPIENTS = frozenset({"she", "he", "they", "you", "i", "we"})
+_RECIPIENT_VERBS = frozenset({"takes", "take", "gets", "get", "grabs", "grab", "holds", "hold", "has", "have",
+                              "can", "catches", "catch", "receives", "receive"})
 
 
 def _handover(cat: Category, q_words: list[str]) -> str | None:
-    """How the instruction asks to hand a category with a ``handover_part`` over with its handle to the
-    person, else None: "handle first" ("handle-first"), "handle towards me" (or to / facing her, him,
-    ...), or, for a sharp category, "safely" / "the safe way round"."""
+    """How the instruction asks to hand a category with a ``handover_part`` over so that the person gets
+    its task part (its name or an alias: "handle", "finger holes"), else None: that part "first" ("handle
+    first", "handle end first"), "towards me" (or to / facing her, him, ...), after a person and a verb of
+    taking ("so she takes it by its handle", "so he gets the finger holes"), or, for a sharp category,
+    "safely" / "the safe way round"."""
     if cat.handover_part is None:
         return None
-    for i, w in enumerate(q_words):
-        if w in ("handle", "handles"):
-            nxt = q_words[i + 1:i + 3]
+    task = cat.parts[cat.task_part]
+    for text in (task.name, *task.aliases):
+        seq = words_of(text)
+        n = len(seq)
+        for i in range(len(q_words) - n + 1):
+            if q_words[i:i + n] != seq:
+                continue
+            nxt = q_words[i + n:i + n + 2]
             if nxt[:1] == ["first"] or nxt[:2] == ["end", "first"]:
-                return "handle first"
+                return f"{text} first"
             if len(nxt) == 2 and nxt[0] in _TOWARDS and nxt[1] in _PERSONS:
-                return "with the handle towards the person"
-        if cat.sharp and w in ("safely", "safe"):
-            return "passed safely (a sharp object goes handle first)"
+                return f"with the {text} towards the person"
+            before = q_words[max(0, i - _CUE_WINDOW - 2):i]
+            if any(w in _RECIPIENTS and v in _RECIPIENT_VERBS for w, v in zip(before, before[1:])):
+                return f"so that the person gets the {text}"
+    if cat.sharp and any(w in ("safely", "safe") for w in q_words):
+        return "passed safely (a sharp object goes handle first)"
     return None
 
 
