@@ -178,6 +178,10 @@ def test_request_and_context_mentions():
     assert how("we're at the park with a fresh loaf, cut us some pieces", "loaf") == "context"
     assert how("we're doing target shooting with arrows", "arrows") == "context"
     assert how("I want the eggs", "eggs") == "request"
+    # "get" and a particle of moving or opening: the thing is worked on, a tool is asked for
+    assert how("get that screw into the wall", "screw") == "context"
+    assert how("get the lid off this jar", "lid") == "context"
+    assert how("get the screw for me", "screw") == "request"
     # the name's plural or singular names it too, a verb does not
     assert how("dry the wet plates on the rack", "plate") == "context"
     assert how("the battery flap is stuck", "batteries") == "context"

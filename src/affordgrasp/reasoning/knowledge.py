@@ -753,6 +753,9 @@ _REQUEST_WINDOW = 4
 _VERB_OBJECTS = frozenset({"it", "them", "me", "us", "him", "her", "this", "that", "these", "those", "off", "up",
                            "out", "down", "away", "round", "around"})
 _DEFINITE = frozenset({"the", "this", "that", "these", "those"})
+# after "get" and a name: the thing is to be moved or opened, not fetched ("get the nail in there", "get
+# the cover off the plug", "get some of that purée into her"): a tool is asked for
+_MOVED_BY = frozenset({"in", "into", "off", "out", "onto", "through", "open"})
 # words in -ed after a name that are no participle ("the spoon instead")
 _NOT_PARTICIPLES = frozenset({"instead", "indeed", "bed", "shed", "red", "need", "seed", "speed", "feed"})
 
@@ -779,6 +782,8 @@ def _is_request(words: list[str], i: int, n: int) -> bool:
     - an infinitive between the cue and the name: "I'd like to saute these mushrooms" asks for a way to
       sauté them, not for the mushrooms;
     - a participle right after the name: "I want my eggs fried" asks for frying;
+    - after "get", a particle of moving or opening right after the name (``_MOVED_BY``): "get the nail
+      in there" asks for a hammer, "get the cover off" for a screwdriver;
     - "with" counts only before a definite article or demonstrative and at most one more word ("stir it
       with the wooden spoon"), not before a bare or quantified noun, which is what goes in ("my cereal
       with cold milk", "toss the leaves with some dressing", "shooting with arrows"), nor before a
@@ -800,6 +805,8 @@ def _is_request(words: list[str], i: int, n: int) -> bool:
         return False
     if words[j] == "with":
         return bool(between) and between[0] in _DEFINITE and len(between) <= 2
+    if words[j] == "get" and after and after[0] in _MOVED_BY:
+        return False
     return True
 
 
