@@ -88,3 +88,23 @@ def test_default_folder_follows_the_environment(tmp_path, monkeypatch, counted):
     monkeypatch.setenv("AFFORDGRASP_CACHE_DIR", str(tmp_path / "env"))
     _kb_vectors(KnowledgeReasoner(model_path=str(model)))
     assert len(list((tmp_path / "env").glob("knowledge-*.npy"))) == 1
+
+
+def test_old_cache_files_are_pruned(tmp_path, counted):
+    """Writing a new file keeps the most recently used ones (``_CACHE_KEEP``) and leaves other files."""
+    import os
+
+    from affordgrasp.reasoning.knowledge import _CACHE_KEEP
+
+    model, cache = _fake_model(tmp_path), tmp_path / "cache"
+    cache.mkdir()
+    old = [cache / f"knowledge-old{i}.npy" for i in range(_CACHE_KEEP + 2)]
+    for i, f in enumerate(old):
+        np.save(f, np.zeros((1, 8), dtype=np.float32))
+        os.utime(f, (1_000_000 + i, 1_000_000 + i))
+    (cache / "notes.txt").write_text("not ours")
+    _kb_vectors(KnowledgeReasoner(model_path=str(model), cache_dir=str(cache)))
+    kept = {f.name for f in cache.glob("knowledge-*.npy")}
+    assert len(kept) == _CACHE_KEEP and (cache / "notes.txt").exists()
+    assert {f.name for f in old[-(_CACHE_KEEP - 1):]} <= kept  # the newest old ones and the new file
+    assert old[0].name not in kept

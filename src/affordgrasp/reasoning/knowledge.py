@@ -377,12 +377,17 @@ class KnowledgeReasoner:
             try:
                 emb = np.load(path, allow_pickle=False)
                 if emb.dtype == np.float32 and emb.ndim == 2 and emb.shape[0] == len(texts):
+                    try:
+                        os.utime(path)  # most recently used: kept when older files are pruned
+                    except OSError:
+                        pass
                     return emb
             except (OSError, ValueError):
                 pass
         emb = self._encode(texts)
         if path is not None:
             _save_atomic(path, emb)
+            _prune_cache(path.parent, keep=_CACHE_KEEP)
         return emb
 
     def _cache_file(self, texts: list[str]) -> Path | None:
@@ -714,6 +719,25 @@ def _cache_dir(configured: str | None) -> Path:
         return Path(os.environ["AFFORDGRASP_CACHE_DIR"])
     base = os.environ.get("XDG_CACHE_HOME") or os.path.join(os.path.expanduser("~"), ".cache")
     return Path(base) / "affordgrasp"
+
+
+# embedding cache files kept in the folder (the most recently used): one per knowledge version and model,
+# about 50 MB each, so an upgrade or an edited knowledge file does not leave them piling up
+_CACHE_KEEP = 4
+
+
+def _prune_cache(folder: Path, keep: int) -> None:
+    """Remove the ``knowledge-*.npy`` files of ``folder`` but the ``keep`` most recently used; any
+    other file is left alone, and a file that cannot be removed is skipped."""
+    try:
+        files = sorted(folder.glob("knowledge-*.npy"), key=lambda f: f.stat().st_mtime, reverse=True)
+    except OSError:
+        return
+    for f in files[keep:]:
+        try:
+            f.unlink()
+        except OSError:
+            pass
 
 
 def _save_atomic(path: Path, emb: np.ndarray) -> None:
