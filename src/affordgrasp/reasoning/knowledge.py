@@ -230,7 +230,7 @@ class KnowledgeReasonerConfig:
     object_margin: float = 0.1
     #: at most this many objects lend an unknown label their uses (0: none, only the kinds' frames)
     object_k: int = 3
-    #: keep the embeddings of the knowledge base and part knowledge (one batch, about 85 s on one
+    #: keep the embeddings of the knowledge base and part knowledge (one batch, about 110 s on one
     #: thread) in a file of ``cache_dir`` keyed by the model and every text, so that a later process
     #: loads them instead (the same vectors); False: embed on every start
     embedding_cache: bool = True
