@@ -108,3 +108,20 @@ def test_old_cache_files_are_pruned(tmp_path, counted):
     assert len(kept) == _CACHE_KEEP and (cache / "notes.txt").exists()
     assert {f.name for f in old[-(_CACHE_KEEP - 1):]} <= kept  # the newest old ones and the new file
     assert old[0].name not in kept
+
+
+def test_object_uses_are_embedded_when_a_candidate_needs_them(tmp_path, counted):
+    """The first batch holds the categories' uses and the names; an everyday object's own uses are
+    embedded on the first call that has it as a candidate, once per process."""
+    r = KnowledgeReasoner(model_path=str(_fake_model(tmp_path)), cache_dir=str(tmp_path / "cache"))
+    r._ensure_kb_embeddings()
+    assert len(counted) == 1
+    # an object that lends its own uses to itself under the fake vectors (a one-word name: no head noun)
+    name = next(n for n in sorted(r._uses_of) if " " not in n and r.lending_objects(n) == [n])
+    uses = r._uses_of[name][1]
+    assert not any(u in r._text_emb for u in uses)
+    r.reason("the plants are dry", candidates=[name, "mug"])
+    assert all(u in r._text_emb for u in uses)
+    n = len(counted)
+    r.reason("the plants are dry", candidates=[name, "mug"])
+    assert len(counted) == n + 1  # only the instruction is embedded again

@@ -230,7 +230,7 @@ class KnowledgeReasonerConfig:
     object_margin: float = 0.1
     #: at most this many objects lend an unknown label their uses (0: none, only the kinds' frames)
     object_k: int = 3
-    #: keep the embeddings of the knowledge base and part knowledge (one batch, about 110 s on one
+    #: keep the embeddings of the categories' uses and of every name (one batch, about 25 s on one
     #: thread) in a file of ``cache_dir`` keyed by the model and every text, so that a later process
     #: loads them instead (the same vectors); False: embed on every start
     embedding_cache: bool = True
@@ -353,14 +353,13 @@ class KnowledgeReasoner:
         for i, (kind_name, _, _) in enumerate(self._kind_rows):
             self._rows_of_kind.setdefault(kind_name, []).append(i)
         texts.extend(name for _, name, _ in self._kind_rows)
-        uses_start = len(texts)
-        object_uses = list(dict.fromkeys(p for _, u in self._uses_of.values() for p in u))
-        texts.extend(object_uses)
-        emb = self._kb_batch(texts)  # one batch for the whole knowledge base and part knowledge
+        kinds_end = len(texts)
+        # one batch: the categories' uses and every name; the part knowledge's objects' own uses (about
+        # 25,000 phrases, most never a candidate's) are embedded by _text_embeddings when needed
+        emb = self._kb_batch(texts)
         self._use_emb = {c: emb[a:b] for c, (a, b) in spans.items()}
         self._name_emb = emb[names_start:kinds_start]
-        self._kind_emb = emb[kinds_start:uses_start]
-        self._text_emb.update(zip(object_uses, emb[uses_start:]))
+        self._kind_emb = emb[kinds_start:kinds_end]
         self._use_rows = np.array([i for i, (_, n, c) in enumerate(self._kind_rows)
                                    if c is None and n in self._uses_of], dtype=np.int64)
         heads = {n.split()[-1] for _, n, _ in self._kind_rows if n}
@@ -722,7 +721,7 @@ def _cache_dir(configured: str | None) -> Path:
 
 
 # embedding cache files kept in the folder (the most recently used): one per knowledge version and model,
-# about 50 MB each, so an upgrade or an edited knowledge file does not leave them piling up
+# about 10 MB each, so an upgrade or an edited knowledge file does not leave them piling up
 _CACHE_KEEP = 4
 
 
