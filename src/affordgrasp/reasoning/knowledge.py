@@ -572,7 +572,7 @@ class KnowledgeReasoner:
             # object: an instruction that names the contents or the thing worked on ("a thin layer of
             # marmalade on the crumpet") is close to the label's words, not to a use, and made that
             # object beat the tool (6 more of 1617 lines of the development sets, 1 fewer)
-            phrases = list(dict.fromkeys(frames + list(lenders))) or [t, f"use the {t}"]
+            phrases = list(dict.fromkeys(frames + list(lenders))) or _label_phrases(t)
             sims = self._text_embeddings(phrases) @ q
             names = {t}
         fit = self._verb_agreement(verb, phrases, sims)
@@ -661,7 +661,7 @@ class KnowledgeReasoner:
             task = best.phrase if best.phrase != t else f"use the {t}"
             how = (f"the uses of a {best.lender} in the part knowledge" if best.lender == t else
                    f"the uses of a {best.lender}, whose name is close to it" if best.lender else
-                   "its label" if best.phrase in (t, f"use the {t}") else "its kind's uses, filled with its name")
+                   "its label" if best.phrase in _label_phrases(t) else "its kind's uses, filled with its name")
             why_task = (f"task: '{task}' - '{best.label}' is not in the knowledge base, so it was scored by the "
                         f"similarity of the instruction to {how} (cosine similarity {best.similarity:.2f})")
             k = best.kind
@@ -970,6 +970,17 @@ _RECIPIENT_VERBS = frozenset({"takes", "take", "gets", "get", "grabs", "grab", "
                               "can", "catches", "catch", "receives", "receive"})
 
 
+def _word_positions(words: list[str], seq: list[str]) -> list[int]:
+    """Where the word sequence ``seq`` occurs in ``words``, exactly (a part's name or alias)."""
+    n = len(seq)
+    return [i for i in range(len(words) - n + 1) if n and words[i:i + n] == seq]
+
+
+def _label_phrases(t: str) -> list[str]:
+    """The phrases of an unknown label that nothing else describes: its bare name and "use the ..."."""
+    return [t, f"use the {t}"]
+
+
 def _handover(cat: Category, q_words: list[str]) -> str | None:
     """How the instruction asks to hand a category with a ``handover_part`` over so that the person gets
     its task part (its name or an alias: "handle", "finger holes"), else None: that part "first" ("handle
@@ -982,9 +993,7 @@ def _handover(cat: Category, q_words: list[str]) -> str | None:
     for text in (task.name, *task.aliases):
         seq = words_of(text)
         n = len(seq)
-        for i in range(len(q_words) - n + 1):
-            if q_words[i:i + n] != seq:
-                continue
+        for i in _word_positions(q_words, seq):
             nxt = q_words[i + n:i + n + 2]
             if nxt[:1] == ["first"] or nxt[:2] == ["end", "first"]:
                 return f"{text} first"
@@ -1004,10 +1013,8 @@ def _named_part(cat: Category, q_words: list[str]) -> str | None:
     found: list[tuple[int, int, str]] = []  # (priority, position, part)
     for part in cat.parts.values():
         for prio, text in [(0, part.name)] + [(1, a) for a in part.aliases]:
-            seq = words_of(text)
-            n = len(seq)
-            for i in range(len(q_words) - n + 1):
-                if q_words[i:i + n] == seq and any(w in _GRASP_CUES for w in q_words[max(0, i - _CUE_WINDOW):i]):
+            for i in _word_positions(q_words, words_of(text)):
+                if any(w in _GRASP_CUES for w in q_words[max(0, i - _CUE_WINDOW):i]):
                     found.append((prio, i, part.name))
     if not found:
         return None
