@@ -5,6 +5,7 @@ the next scripted behaviour (the last one repeats):
   ("content", text)        200 with message.content = text
   ("refusal", text)        200 with message.content = None, message.refusal = text
   ("status", code)         an HTTP error with an OpenAI-style error body
+  ("status", code, message) the same with this error message
   ("sleep", seconds, text) sleeps, then answers like ("content", text)
   ("raw", text)            200 with a body that is not JSON
 """
@@ -40,7 +41,8 @@ class FakeChatServer:
                 kind = step[0]
                 try:
                     if kind == "status":
-                        self._send(step[1], {"error": {"message": f"scripted failure {step[1]}",
+                        msg = step[2] if len(step) > 2 else f"scripted failure {step[1]}"
+                        self._send(step[1], {"error": {"message": msg,
                                                        "type": "server_error", "code": None}})
                     elif kind == "raw":
                         data = step[1].encode()

@@ -110,6 +110,33 @@ def test_client_error_is_not_retried():
     assert len(srv.requests) == 1
 
 
+# the error body of llama-cpp-python's server (0.3.x) for a json_schema response_format
+_NO_SCHEMA = ("1 validation error: {'type': 'literal_error', 'loc': ('body', 'response_format', 'type'), "
+              "'msg': \"Input should be 'text' or 'json_object'\"}")
+
+
+@pytest.mark.parametrize("code", [400, 422, 500])
+def test_server_that_rejects_the_schema_is_asked_again_without_it(code):
+    with FakeChatServer([("status", code, _NO_SCHEMA), ("content", json.dumps(GOOD))]) as srv:
+        r = make(srv, max_retries=0)  # the dropped-schema retry does not use up the one attempt
+        assert r.reason("I am thirsty", candidates=CANDS).object == "mug"
+        assert r.reason("I am thirsty", candidates=CANDS).part == "handle"
+    assert len(srv.requests) == 3
+    assert "response_format" in srv.requests[0]
+    assert all("response_format" not in q for q in srv.requests[1:])  # never sent again
+    assert r.json_schema is False and f"HTTP {code}" in r.schema_dropped
+
+
+def test_a_rejection_without_the_schema_is_an_ordinary_error():
+    # the same message once the schema is off (json_schema=False) is not dropped twice
+    with FakeChatServer([("status", 400, _NO_SCHEMA)]) as srv, pytest.raises(ReasonerError, match="HTTP 400"):
+        make(srv, json_schema=False).reason("I am thirsty", candidates=CANDS)
+    assert len(srv.requests) == 1 and "response_format" not in srv.requests[0]
+    with FakeChatServer([("status", 400, "model not found")]) as srv, pytest.raises(ReasonerError, match="not found"):
+        make(srv).reason("I am thirsty", candidates=CANDS)
+    assert len(srv.requests) == 1  # an error that names no response format is not a schema rejection
+
+
 def test_settings_from_environment(monkeypatch):
     with FakeChatServer([("content", json.dumps(GOOD))]) as srv:
         monkeypatch.setenv("AFFORDGRASP_OPENAI_BASE_URL", srv.base_url)
@@ -132,3 +159,24 @@ def test_bad_input():
         with pytest.raises(InputError):
             r.reason("I am thirsty", rgb=np.zeros((4, 4, 7)), candidates=CANDS)
     assert srv.requests == []
+
+
+def test_no_json_schema_flag(capsys, monkeypatch):
+    """`reason --no-json-schema` and the shared backend flag of plan/serve send no response format."""
+    import argparse
+
+    from affordgrasp.cli import main
+    from affordgrasp.commands._common import add_backend_arguments, reasoner_options
+
+    monkeypatch.setenv("OPENAI_API_KEY", "k")
+    with FakeChatServer([("content", json.dumps(GOOD))]) as srv:
+        base = ["reason", "--reasoner", "openai", "--base-url", srv.base_url, "--model", "fake-vlm",
+                "--instruction", "I am thirsty", "--objects", "mug,hammer,knife", "--max-retries", "0"]
+        assert main(base + ["--no-json-schema"]) == 0
+        assert main(base) == 0
+    assert "response_format" not in srv.requests[0] and "response_format" in srv.requests[1]
+    assert json.loads(capsys.readouterr().out.splitlines()[0])["object"] == "mug"
+    p = argparse.ArgumentParser()
+    add_backend_arguments(p)
+    assert reasoner_options(p.parse_args(["--reasoner", "openai", "--no-json-schema"])) == {"json_schema": False}
+    assert reasoner_options(p.parse_args(["--reasoner", "knowledge", "--no-json-schema"])) == {}

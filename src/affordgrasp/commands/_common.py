@@ -58,6 +58,9 @@ def add_backend_arguments(p: argparse.ArgumentParser, reasoner: str | None = "kn
                     help="openai reasoner: in-context examples sent before the question (default: the shipped "
                          "worked examples)")
     ex.add_argument("--zero-shot", action="store_true", help="openai reasoner: send no in-context examples")
+    g.add_argument("--no-json-schema", action="store_true",
+                   help="openai reasoner: send no json_schema response format (a server that rejects it by "
+                        "name is asked again without it anyway)")
     g.add_argument("--detector-model", default=None,
                    help="transformers grounder: local directory (or hub id) of Grounding DINO / OWLv2")
     g.add_argument("--sam-model", default=None, help="transformers grounder: local directory (or hub id) of SAM")
@@ -107,6 +110,8 @@ def reasoner_options(args) -> dict:
             opts["examples_path"] = args.vlm_examples
         if getattr(args, "zero_shot", False):
             opts["few_shot"] = False
+        if getattr(args, "no_json_schema", False):
+            opts["json_schema"] = False
     return opts
 
 

@@ -50,6 +50,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                     help="in-context examples sent before the question ({\"examples\": [{\"instruction\", "
                          "\"objects\", \"answer\"}]}; default: the shipped worked examples)")
     ex.add_argument("--zero-shot", action="store_true", help="send no in-context examples")
+    g.add_argument("--no-json-schema", action="store_true",
+                   help="send no json_schema response format (a server that rejects it by name is asked "
+                        "again without it anyway)")
     g = p.add_argument_group("oracle reasoner (simulation ablations)")
     g.add_argument("--target-object", help="the true target category")
     g.add_argument("--target-part", help="the true task part")
@@ -61,7 +64,8 @@ def _make_reasoner(args: argparse.Namespace):
     if name == "openai":
         cfg = {"base_url": args.base_url, "model": args.model, "api_key": os.environ.get(args.api_key_env) or None,
                "timeout_s": args.timeout_s, "max_retries": args.max_retries,
-               "examples_path": args.vlm_examples, "few_shot": not args.zero_shot}
+               "examples_path": args.vlm_examples, "few_shot": not args.zero_shot,
+               "json_schema": not args.no_json_schema}
     elif name == "oracle":
         if not args.target_object or not args.target_part:
             raise ConfigError("--reasoner oracle needs --target-object and --target-part")

@@ -151,7 +151,9 @@ class OpenAIReasonerConfig:
     temperature: float = 0.0
     #: most tokens of a reply (sent with each request)
     max_tokens: int = 800
-    #: send the strict json_schema response format (turn off for servers that reject it)
+    #: send the strict json_schema response format; a server that rejects it by name (HTTP error
+    #: naming response_format or json_schema, as llama-cpp-python's server does) is asked again
+    #: without it, and is not sent it again
     json_schema: bool = True
     #: JSON file of in-context examples (default None: the shipped ``data/vlm_examples.json``; see
     #: :func:`prompts.load_examples`)
@@ -194,6 +196,8 @@ class OpenAIReasoner:
         self.temperature = float(cfg.temperature)
         self.max_tokens = int(cfg.max_tokens)
         self.json_schema = bool(cfg.json_schema)
+        #: the server's error that made this reasoner stop sending the json_schema (None: not dropped)
+        self.schema_dropped: str | None = None
         self.few_shot = bool(cfg.few_shot)
         self.examples = prompts.load_examples(cfg.examples_path) if self.few_shot else []
         self._openai = openai
@@ -236,9 +240,11 @@ class OpenAIReasoner:
         oa = self._openai
         attempts = self.max_retries + 1
         last = "no attempt made"
-        for k in range(attempts):
+        k = 0
+        while k < attempts:
             if k:
                 time.sleep(self.retry_base_delay_s * 2 ** (k - 1))
+            k += 1
             try:
                 resp = self._client.chat.completions.create(**req)
             except oa.APITimeoutError:
@@ -246,6 +252,14 @@ class OpenAIReasoner:
                 continue
             except oa.APIStatusError as e:
                 last = f"HTTP {e.status_code} from the server: {_short(e.message)}"
+                if "response_format" in req and _rejects_response_format(e):
+                    # e.g. llama-cpp-python's server takes only "text" / "json_object": ask again at
+                    # once without the schema (this attempt does not count) and stop sending it
+                    req.pop("response_format")
+                    self.json_schema = False
+                    self.schema_dropped = last
+                    k -= 1
+                    continue
                 if 400 <= e.status_code < 500 and e.status_code not in _RETRYABLE_STATUS:
                     raise ReasonerError(f"openai reasoner ({self._where()}): {last}") from None
                 continue
@@ -278,6 +292,13 @@ class OpenAIReasoner:
         if not isinstance(content, str) or not content.strip():
             raise _BadReply("the reply is empty")
         return parse_reply(content, cands)
+
+
+def _rejects_response_format(e: Any) -> bool:
+    """Whether an HTTP error says the server does not take the ``json_schema`` response format
+    (a 4xx or 5xx whose message names response_format or json_schema)."""
+    text = f"{getattr(e, 'message', '')} {getattr(e, 'body', '')}".lower()
+    return "response_format" in text or "json_schema" in text
 
 
 def _short(text: str, n: int = 160) -> str:
