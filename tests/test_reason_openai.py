@@ -116,15 +116,34 @@ _NO_SCHEMA = ("1 validation error: {'type': 'literal_error', 'loc': ('body', 're
 
 
 @pytest.mark.parametrize("code", [400, 422, 500])
-def test_server_that_rejects_the_schema_is_asked_again_without_it(code):
+def test_server_that_rejects_the_schema_is_asked_again_in_the_next_format(code):
     with FakeChatServer([("status", code, _NO_SCHEMA), ("content", json.dumps(GOOD))]) as srv:
-        r = make(srv, max_retries=0)  # the dropped-schema retry does not use up the one attempt
+        r = make(srv, max_retries=0)  # the retry in another format does not use up the one attempt
         assert r.reason("I am thirsty", candidates=CANDS).object == "mug"
         assert r.reason("I am thirsty", candidates=CANDS).part == "handle"
     assert len(srv.requests) == 3
-    assert "response_format" in srv.requests[0]
-    assert all("response_format" not in q for q in srv.requests[1:])  # never sent again
-    assert r.json_schema is False and f"HTTP {code}" in r.schema_dropped
+    assert srv.requests[0]["response_format"]["type"] == "json_schema"
+    for q in srv.requests[1:]:  # json_object with the schema beside it, kept for the next question
+        rf = q["response_format"]
+        assert rf["type"] == "json_object" and rf["schema"]["properties"]["object"]["enum"] == CANDS
+    assert r.response_mode == "json_object" and len(r.formats_rejected) == 1
+    assert f"HTTP {code}" in r.formats_rejected[0]
+
+
+def test_a_server_that_rejects_both_formats_gets_none():
+    with FakeChatServer([("status", 500, _NO_SCHEMA), ("status", 400, "unknown response_format 'json_object'"),
+                         ("content", json.dumps(GOOD))]) as srv:
+        assert make(srv, max_retries=0).reason("I am thirsty", candidates=CANDS).object == "mug"
+    assert [q.get("response_format", {}).get("type") for q in srv.requests] == ["json_schema", "json_object", None]
+
+
+def test_the_schema_names_the_candidates():
+    from affordgrasp.reasoning import prompts
+
+    assert prompts.response_schema(CANDS)["properties"]["object"] == {"type": "string", "enum": CANDS}
+    assert prompts.response_schema()["properties"]["object"] == {"type": "string"}
+    with pytest.raises(ValueError, match="unknown response format"):
+        prompts.response_format(CANDS, "xml")
 
 
 def test_a_rejection_without_the_schema_is_an_ordinary_error():

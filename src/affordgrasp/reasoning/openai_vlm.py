@@ -4,7 +4,8 @@
 The request carries the paper's three-step prompt (``prompts.py``), its worked examples
 as in-context user / assistant turns (``data/vlm_examples.json`` or a file of the user's;
 ``examples_path``, ``few_shot``), the image as a PNG data URL and a strict ``json_schema``
-response format. Every reply is validated;
+response format whose ``object`` is one of the candidates (a server that rejects that format by
+name gets ``json_object`` with the schema, then none). Every reply is validated;
 a JSON object inside prose or a code fence is accepted as a fallback. Failures
 (refusal, timeout, HTTP error, malformed reply) are retried a bounded number of
 times with exponential backoff, then raised as :class:`ReasonerError`.
@@ -151,9 +152,10 @@ class OpenAIReasonerConfig:
     temperature: float = 0.0
     #: most tokens of a reply (sent with each request)
     max_tokens: int = 800
-    #: send the strict json_schema response format; a server that rejects it by name (HTTP error
-    #: naming response_format or json_schema, as llama-cpp-python's server does) is asked again
-    #: without it, and is not sent it again
+    #: send the strict json_schema response format (the candidates as the object's enum); a server
+    #: that rejects it by name (an HTTP error naming response_format or json_schema, as
+    #: llama-cpp-python's server does) is asked again at once with "json_object" and the schema,
+    #: then with no format, and keeps the format it took
     json_schema: bool = True
     #: JSON file of in-context examples (default None: the shipped ``data/vlm_examples.json``; see
     #: :func:`prompts.load_examples`)
@@ -195,9 +197,11 @@ class OpenAIReasoner:
         self.retry_base_delay_s = float(cfg.retry_base_delay_s)
         self.temperature = float(cfg.temperature)
         self.max_tokens = int(cfg.max_tokens)
-        self.json_schema = bool(cfg.json_schema)
-        #: the server's error that made this reasoner stop sending the json_schema (None: not dropped)
-        self.schema_dropped: str | None = None
+        #: the response format sent now: "json_schema", then "json_object" with the schema, then None
+        #: (no format), each time the server rejects one by name
+        self.response_mode: str | None = prompts.RESPONSE_MODES[0] if cfg.json_schema else None
+        #: the server's errors that made this reasoner give up a response format, in order
+        self.formats_rejected: list[str] = []
         self.few_shot = bool(cfg.few_shot)
         self.examples = prompts.load_examples(cfg.examples_path) if self.few_shot else []
         self._openai = openai
@@ -221,8 +225,8 @@ class OpenAIReasoner:
             "temperature": self.temperature,
             "max_tokens": self.max_tokens,
         }
-        if self.json_schema:
-            req["response_format"] = prompts.response_format()
+        if self.response_mode:
+            req["response_format"] = prompts.response_format(candidates, self.response_mode)
         return req
 
     def reason(self, instruction: str, rgb: np.ndarray | None = None,
@@ -254,10 +258,8 @@ class OpenAIReasoner:
                 last = f"HTTP {e.status_code} from the server: {_short(e.message)}"
                 if "response_format" in req and _rejects_response_format(e):
                     # e.g. llama-cpp-python's server takes only "text" / "json_object": ask again at
-                    # once without the schema (this attempt does not count) and stop sending it
-                    req.pop("response_format")
-                    self.json_schema = False
-                    self.schema_dropped = last
+                    # once in the next format (this attempt does not count), and keep to it
+                    self._next_response_mode(req, cands, last)
                     k -= 1
                     continue
                 if 400 <= e.status_code < 500 and e.status_code not in _RETRYABLE_STATUS:
@@ -275,6 +277,16 @@ class OpenAIReasoner:
                 last = str(e)
         raise ReasonerError(f"openai reasoner ({self._where()}): no valid answer after {attempts} "
                             f"attempt(s); last: {last}")
+
+    def _next_response_mode(self, req: dict[str, Any], cands: list[str] | None, why: str) -> None:
+        modes = prompts.RESPONSE_MODES
+        i = modes.index(self.response_mode) + 1 if self.response_mode in modes else len(modes)
+        self.response_mode = modes[i] if i < len(modes) else None
+        self.formats_rejected.append(why)
+        if self.response_mode:
+            req["response_format"] = prompts.response_format(cands, self.response_mode)
+        else:
+            req.pop("response_format", None)
 
     def _parse(self, resp: Any, cands: list[str] | None) -> Affordance:
         if isinstance(resp, (str, bytes)):  # the SDK hands back a non-JSON body as text

@@ -36,8 +36,10 @@ Answer with one JSON object only, no other text, with these fields:
 USER_TEMPLATE = "Instruction: {instruction}"
 
 
-def response_schema() -> dict[str, Any]:
-    """JSON schema of the reply (strict mode: every field required, no additional properties)."""
+def response_schema(candidates: Sequence[str] | None = None) -> dict[str, Any]:
+    """JSON schema of the reply (strict mode: every field required, no additional properties); with
+    ``candidates``, ``object`` is one of them (an enum), so a server that decodes to the schema
+    cannot answer an object that is not in view."""
     part = {
         "type": "object",
         "properties": {"name": {"type": "string"}, "affordance": {"type": "string"}},
@@ -48,7 +50,7 @@ def response_schema() -> dict[str, Any]:
         "type": "object",
         "properties": {
             "task": {"type": "string"},
-            "object": {"type": "string"},
+            "object": {"type": "string", "enum": list(candidates)} if candidates else {"type": "string"},
             "parts": {"type": "array", "items": part},
             "part": {"type": "string"},
             "affordance": {"type": "string"},
@@ -59,9 +61,20 @@ def response_schema() -> dict[str, Any]:
     }
 
 
-def response_format() -> dict[str, Any]:
-    """The ``response_format`` argument of a chat-completions request (strict json_schema)."""
-    return {"type": "json_schema", "json_schema": {"name": SCHEMA_NAME, "strict": True, "schema": response_schema()}}
+#: the response formats the openai reasoner tries, in order, while a server rejects them by name
+RESPONSE_MODES = ("json_schema", "json_object")
+
+
+def response_format(candidates: Sequence[str] | None = None, mode: str = "json_schema") -> dict[str, Any]:
+    """The ``response_format`` argument of a chat-completions request: ``"json_schema"`` (strict, the
+    OpenAI API and vLLM) or ``"json_object"`` with the schema beside it (llama-cpp-python's server
+    decodes to it; a server that knows no ``schema`` key still answers a JSON object)."""
+    schema = response_schema(candidates)
+    if mode == "json_schema":
+        return {"type": "json_schema", "json_schema": {"name": SCHEMA_NAME, "strict": True, "schema": schema}}
+    if mode == "json_object":
+        return {"type": "json_object", "schema": schema}
+    raise ValueError(f"unknown response format mode {mode!r} (one of {', '.join(RESPONSE_MODES)})")
 
 
 def system_prompt(candidates: Sequence[str] | None) -> str:
