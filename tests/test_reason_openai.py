@@ -165,7 +165,7 @@ def test_settings_from_environment(monkeypatch):
     assert srv.requests[0]["model"] == "env-model"
     assert "response_format" in srv.requests[0]
     user = srv.requests[0]["messages"][-1]["content"]
-    assert [c["type"] for c in user] == ["text"]  # no image given -> no image item
+    assert isinstance(user, str) and "I am thirsty" in user  # no image given -> plain text, no parts
 
 
 def test_bad_input():

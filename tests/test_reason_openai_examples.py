@@ -62,7 +62,7 @@ def test_request_carries_the_examples_before_the_question():
     for k, e in enumerate(exs):
         user, assistant = msgs[1 + 2 * k], msgs[2 + 2 * k]
         assert e.instruction in _text(user) and ", ".join(e.objects) in _text(user)
-        assert not any(p.get("type") == "image_url" for p in user["content"])
+        assert isinstance(user["content"], str)  # text only: no image with an example
         assert json.loads(assistant["content"]) == e.answer
     last = msgs[-1]
     assert "I am thirsty" in _text(last) and "mug, hammer, knife" in _text(last)

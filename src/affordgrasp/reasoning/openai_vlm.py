@@ -213,10 +213,13 @@ class OpenAIReasoner:
     def build_request(self, instruction: str, rgb: np.ndarray | None,
                       candidates: Sequence[str] | None) -> dict[str, Any]:
         """The keyword arguments of ``chat.completions.create`` for one question."""
-        content: list[dict[str, Any]] = [
-            {"type": "text", "text": prompts.user_text(instruction, candidates, rgb is not None)}]
+        text = prompts.user_text(instruction, candidates, rgb is not None)
+        # without an image the question is plain text, which every chat server takes (the chat
+        # template of a GGUF model served by llama-cpp-python fails on a list of content parts)
+        content: str | list[dict[str, Any]] = text
         if rgb is not None:
-            content.append({"type": "image_url", "image_url": {"url": encode_png_data_url(rgb)}})
+            content = [{"type": "text", "text": text},
+                       {"type": "image_url", "image_url": {"url": encode_png_data_url(rgb)}}]
         req: dict[str, Any] = {
             "model": self.model,
             "messages": [{"role": "system", "content": prompts.system_prompt(candidates)},

@@ -172,6 +172,7 @@ def example_messages(examples: Sequence[Example]) -> list[dict[str, Any]]:
         lines = [USER_TEMPLATE.format(instruction=e.instruction)]
         if e.objects:
             lines.append("Candidate objects in view: " + ", ".join(e.objects))
-        msgs.append({"role": "user", "content": [{"type": "text", "text": "\n".join(lines)}]})
+        # plain text, as every chat server takes it (a chat template that adds strings fails on parts)
+        msgs.append({"role": "user", "content": "\n".join(lines)})
         msgs.append({"role": "assistant", "content": json.dumps(e.answer, ensure_ascii=False)})
     return msgs
