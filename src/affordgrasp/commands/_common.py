@@ -60,7 +60,7 @@ def add_backend_arguments(p: argparse.ArgumentParser, reasoner: str | None = "kn
     ex.add_argument("--zero-shot", action="store_true", help="openai reasoner: send no in-context examples")
     g.add_argument("--no-json-schema", action="store_true",
                    help="openai reasoner: send no json_schema response format (a server that rejects it by "
-                        "name is asked again without it anyway)")
+                        "name gets json_object, then no format, anyway)")
     g.add_argument("--detector-model", default=None,
                    help="transformers grounder: local directory (or hub id) of Grounding DINO / OWLv2")
     g.add_argument("--sam-model", default=None, help="transformers grounder: local directory (or hub id) of SAM")

@@ -51,8 +51,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                          "\"objects\", \"answer\"}]}; default: the shipped worked examples)")
     ex.add_argument("--zero-shot", action="store_true", help="send no in-context examples")
     g.add_argument("--no-json-schema", action="store_true",
-                   help="send no json_schema response format (a server that rejects it by name is asked "
-                        "again without it anyway)")
+                   help="send no json_schema response format (a server that rejects it by name gets "
+                        "json_object, then no format, anyway)")
     g = p.add_argument_group("oracle reasoner (simulation ablations)")
     g.add_argument("--target-object", help="the true target category")
     g.add_argument("--target-part", help="the true task part")
