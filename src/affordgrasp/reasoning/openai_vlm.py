@@ -282,8 +282,10 @@ class OpenAIReasoner:
                             f"attempt(s); last: {last}")
 
     def _next_response_mode(self, req: dict[str, Any], cands: list[str] | None, why: str) -> None:
+        # the next format after the one this request carried (not after self.response_mode, which
+        # another thread of the service may have moved on already)
         modes = prompts.RESPONSE_MODES
-        i = modes.index(self.response_mode) + 1 if self.response_mode in modes else len(modes)
+        i = modes.index(req["response_format"]["type"]) + 1
         self.response_mode = modes[i] if i < len(modes) else None
         self.formats_rejected.append(why)
         if self.response_mode:

@@ -86,10 +86,15 @@ def system_prompt(candidates: Sequence[str] | None) -> str:
     return SYSTEM_PROMPT.format(candidates_rule=rule, object_rule=obj)
 
 
-def user_text(instruction: str, candidates: Sequence[str] | None, has_image: bool) -> str:
+def _question_lines(instruction: str, candidates: Sequence[str] | None) -> list[str]:
     lines = [USER_TEMPLATE.format(instruction=instruction)]
     if candidates:
         lines.append("Candidate objects in view: " + ", ".join(candidates))
+    return lines
+
+
+def user_text(instruction: str, candidates: Sequence[str] | None, has_image: bool) -> str:
+    lines = _question_lines(instruction, candidates)
     if not has_image:
         lines.append("(No image is available; reason from the instruction"
                      + (" and the candidate objects.)" if candidates else ".)"))
@@ -169,10 +174,7 @@ def example_messages(examples: Sequence[Example]) -> list[dict[str, Any]]:
     it, without an image) and the assistant's answer as one JSON object."""
     msgs: list[dict[str, Any]] = []
     for e in examples:
-        lines = [USER_TEMPLATE.format(instruction=e.instruction)]
-        if e.objects:
-            lines.append("Candidate objects in view: " + ", ".join(e.objects))
         # plain text, as every chat server takes it (a chat template that adds strings fails on parts)
-        msgs.append({"role": "user", "content": "\n".join(lines)})
+        msgs.append({"role": "user", "content": "\n".join(_question_lines(e.instruction, e.objects))})
         msgs.append({"role": "assistant", "content": json.dumps(e.answer, ensure_ascii=False)})
     return msgs
