@@ -149,6 +149,45 @@ def test_part_proposals_hold_the_handle():
         assert not (p.mask & ~seg.mask(used)).any()
 
 
+GREEN_HANDLE_MUG = [MUG[0], ("box",) + MUG[1][1:3] + ((40, 170, 40), (1, 2))]
+PAN = [("cyl", (0.0, 0.06), 0.06, 0.03, (40, 40, 45), (1, 1)),
+       ("box", (-0.012, -0.10, 0.012), (0.012, 0.0, 0.024), (60, 180, 60), (1, 2))]
+
+
+@pytest.mark.parametrize("noisy", [False, True], ids=["clean", "sensor"])
+@pytest.mark.parametrize("objs", [GREEN_HANDLE_MUG, PAN], ids=["mug", "pan"])
+def test_a_handle_of_its_own_colour_is_a_proposal_of_the_body(objs, noisy):
+    # a handle of another colour is either merged (then its colour region is a proposal) or kept
+    # apart and attached to the body (then it is offered whole among the body's proposals)
+    kw = dict(noise_m=0.003, holes=0.05, ramp_px=5, seed=3) if noisy else {}
+    rgb, depth, T, inst, part = render(objs, **kw)
+    seg = segment_tabletop(rgb, depth, K, T)
+    handle = (inst == 1) & (part == 2)
+    best, used = part_ceiling({i: [p.mask for p in ps] for i, ps in seg.parts.items()}, seg.instances,
+                              inst == 1, handle)
+    assert best >= 0.7, (best, seg.attached)
+    top = max(seg.parts[used], key=lambda p: iou(p.mask, handle))
+    assert top.kind in ("colour", "attached"), top.kind
+    # without the colour regions and the attached instances no proposal of the body holds the handle
+    bare = segment_tabletop(rgb, depth, K, T, SegmenterConfig(max_attached=0, chroma_edge=5.0))
+    assert not any(p.kind in ("colour", "attached") for ps in bare.parts.values() for p in ps)
+
+
+def test_attached_instances_are_symmetric_whole_proposals():
+    rgb, depth, T, inst, part = render(GREEN_HANDLE_MUG)
+    seg = segment_tabletop(rgb, depth, K, T)
+    assert seg.attached, "the green handle is not attached to the red body"
+    for i, js in seg.attached.items():
+        for j in js:
+            assert i in seg.attached[j]
+            att = [p for p in seg.parts[i] if p.kind == "attached" and p.axis == f"instance {j}"]
+            assert len(att) == 1 and np.array_equal(att[0].mask, seg.mask(j))
+        assert seg.parts[i][0].kind == "whole"
+    assert {d["id"]: d["attached"] for d in seg.describe()} == {i: seg.attached.get(i, []) for i in seg.ids}
+    none = segment_tabletop(rgb, depth, K, T, SegmenterConfig(max_attached=0))
+    assert not any(p.kind == "attached" for ps in none.parts.values() for p in ps)
+
+
 def test_proposals_of_a_flat_mask_with_no_depth():
     m = np.zeros((H, W), bool)
     m[100:110, 40:200] = True

@@ -160,6 +160,16 @@ def object_image(rgb: np.ndarray, instances: Sequence[tuple[int, np.ndarray]]) -
     return np.asarray(draw_marks(rgb, instances))
 
 
+def with_attached(object_mask: np.ndarray, proposals: Sequence[Any]) -> np.ndarray:
+    """The object's mask and its ``attached`` proposals (neighbour instances offered as its parts,
+    :class:`affordgrasp.segmentation.tabletop.SegmenterConfig`): what the part view shows."""
+    m = np.asarray(object_mask, bool).copy()
+    for p in proposals:
+        if p.kind == "attached":
+            m |= p.mask
+    return m
+
+
 def part_tiles(rgb: np.ndarray, object_mask: np.ndarray, proposals: Sequence[np.ndarray],
                tile_px: int = 224, columns: int = 4) -> np.ndarray:
     """A grid of numbered tiles: the object's crop (its box grown by a quarter, at least 16 px),
@@ -469,10 +479,12 @@ class MarksGrounder:
                                 for k, p in enumerate(props)]
         numbers = list(range(1, len(props) + 1))
         truth, _ = self._truth(ctx, affordance, "part", gid)
-        image = part_tiles(obs.rgb, obj_mask, pmasks) if cfg.picker == "vlm" else obs.rgb
+        image = part_tiles(obs.rgb, with_attached(obj_mask, props), pmasks) if cfg.picker == "vlm" else obs.rgb
         k = self.picker.pick("part", image, affordance, numbers, record, masks=pmasks, truth=truth)
         record["part_mark"] = k
         part_mask = pmasks[k - 1]
+        if props[k - 1].kind == "attached":  # a neighbour taken as the part belongs to the object
+            obj_mask = obj_mask | part_mask
         tag = "oracle picker" if cfg.picker == "oracle" else "vlm"
         return Grounding(
             object_box_xyxy=Grounding.box_from_mask(obj_mask), object_mask=obj_mask, part_mask=part_mask,
@@ -507,22 +519,25 @@ class MarksGrounder:
         pmasks = [p.mask for p in props]
         record["part_marks"] = [{"mark": k + 1, "kind": p.kind, "axis": p.axis, "pixels": p.pixels}
                                 for k, p in enumerate(props)]
-        view = mb.part_view(obj_mask)
+        shown = with_attached(obj_mask, props)
+        view = mb.part_view(shown)
         record["part_view"] = view.as_record()
 
         def select_part(reply: mb.BoxReply) -> tuple[int | None, dict[str, Any]]:
             (fx0, fy0), (fx1, fy1) = view.to_frame(*reply.box[:2]), view.to_frame(*reply.box[2:])
             pts = [view.to_frame(x, y) for x, y in reply.points]
-            k, scores = mb.select_part(pmasks, obj_mask, (fx0, fy0, fx1, fy1), pts)
+            k, scores = mb.select_part(pmasks, shown, (fx0, fy0, fx1, fy1), pts)
             return k, {"mark": k, "box_frame": [round(v, 2) for v in (fx0, fy0, fx1, fy1)],
                        "proposals": scores}
 
-        image = mb.part_view_image(obs.rgb, obj_mask, view)
+        image = mb.part_view_image(obs.rgb, shown, view)
         k = self.picker.ask_box("part", image, affordance, record, select_part)
         last = record["replies"][-1]
         record.update(part_mark=k, part_box=last["box"], part_box_frame=last["box_frame"],
                       part_points=last["points"], part_fallback=k is None)
         part_mask = obj_mask if k is None else pmasks[k - 1]
+        if k is not None and props[k - 1].kind == "attached":
+            obj_mask = obj_mask | part_mask
         what = ("the whole instance: the part box selects no proposal" if k is None else
                 f"proposal {k} of {len(props)}, {props[k - 1].kind}")
         return Grounding(

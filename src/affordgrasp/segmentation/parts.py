@@ -23,7 +23,7 @@ MAX_PROPOSALS = 16
 class PartProposal:
     """One part proposal inside an instance, kept as a crop: ``crop`` (h, w) bool placed at rows
     ``box[0]:box[1]`` and columns ``box[2]:box[3]`` of an image of ``shape``; ``mask`` is the full
-    (H, W) bool. ``kind``: ``whole``, ``core``, ``protrusion`` or ``slab``; ``axis``: ``long`` or
+    (H, W) bool. ``kind``: ``whole``, ``colour``, ``core``, ``protrusion`` or ``slab``; ``axis``: ``long`` or
     ``up`` for slabs, the opening radius for cores and protrusions."""
 
     crop: np.ndarray
@@ -125,7 +125,8 @@ def _open_disc(mask: np.ndarray, r: float) -> np.ndarray:
 
 def propose_parts(mask: np.ndarray, depth_m: np.ndarray, intrinsics: CameraIntrinsics,
                   T_support_camera: np.ndarray, max_proposals: int = 12,
-                  box: tuple[slice, slice] | None = None) -> list[PartProposal]:
+                  box: tuple[slice, slice] | None = None,
+                  regions: np.ndarray | None = None) -> list[PartProposal]:
     """Part proposals inside one instance's (H, W) bool mask, from its 3D geometry alone.
 
     depth_m: (H, W) depth (0 = none; pixels without depth are placed on their ray at the
@@ -141,6 +142,8 @@ def propose_parts(mask: np.ndarray, depth_m: np.ndarray, intrinsics: CameraIntri
       axis (a handle against a head, a blade or a bowl; rings against blades);
     * slabs between the breaks of the width profile along the height (a stem between a base and a
       bowl, a neck above a body, a lid).
+    * with ``regions`` ((H, W) int labels, e.g. the instance's colour regions): each region inside the
+      instance (a handle, a blade, rings or a lid of their own colour);
     * in the image: slabs between the breaks of the silhouette's width along the image direction of
       "up", and the silhouette's thin protrusions (openings of 10 / 18 mm), for parts whose depth the
       sensor lost (a glass's stem, a dark handle).
@@ -186,6 +189,12 @@ def propose_parts(mask: np.ndarray, depth_m: np.ndarray, intrinsics: CameraIntri
     a1, a2 = vecs[:, 1], vecs[:, 0]
     t1, t2 = (xy - c) @ a1, (xy - c) @ a2
     cands: list[tuple[np.ndarray, str, str]] = []
+    if regions is not None:
+        reg = np.asarray(regions)[v0:v1, u0:u1][lv, lu]
+        ids, counts = np.unique(reg[reg > 0], return_counts=True)
+        if len(ids) > 1:
+            for j in ids[np.argsort(-counts, kind="stable")][:4]:
+                cands.append((reg == j, "colour", "region"))
     # top-view footprint: protrusions off the thick core
     cell = 0.004
     lo1, lo2 = np.percentile(t1, 1) - 2 * cell, np.percentile(t2, 1) - 2 * cell

@@ -65,6 +65,9 @@ class SegmenterConfig:
     #: chromaticity difference (|dr| + |dg| of r = R / (R + G + B)) between neighbours that cuts two
     #: non-table colours apart, and under which two atoms' mean colours count as the same
     chroma_edge: float = 0.06
+    #: the least contact of two atoms, for small atoms: this many times the square root of the
+    #: smaller one's pixels (never more than the usual least contact)
+    small_contact: float = 0.25
     #: how far apart (pixels) two atoms may face each other across a cut and still be compared
     reach_px: int = 6
     #: depth tolerance of the continuity test across a cut (metres, plus slope and noise allowances)
@@ -73,6 +76,18 @@ class SegmenterConfig:
     min_area_px: int = 120
     #: cut and hole pixels join an atom no farther than this (pixels)
     fill_px: int = 4
+    #: ... and no farther than this when they have the atom's colour (pixels)
+    colour_fill_px: int = 10
+    #: two instances of different colours whose depths continue across their contact by a looser
+    #: test (of the facing pixel pairs with depth on both sides, ``attach_close`` within the slope
+    #: allowance and ``attach_strict`` without it) are not merged, but each is offered among the
+    #: other's part proposals (kind ``attached``, at most ``max_attached``): a pan's handle cut off
+    #: its pan, or a touching neighbour, for the picker to take or leave. (As a merge rule this
+    #: joined a simulated pan to its handle but, on a real sensor's smoothed depth, the touching
+    #: objects of a cluttered table too.)
+    attach_close: float = 0.8
+    attach_strict: float = 0.2
+    max_attached: int = 3
     #: images wider than this are processed on a subsampled grid (pixels)
     work_width_px: int = 320
     #: RANSAC hypotheses of the support plane
@@ -84,6 +99,15 @@ class SegmenterConfig:
         for name in ("min_height_m", "noise_k", "colour_dist", "jump_m", "step_slope", "continuity_m", "chroma_edge"):
             if not float(getattr(self, name)) > 0:
                 raise ConfigError(f"segmenter option {name} must be > 0, got {getattr(self, name)!r}")
+        for name in ("attach_close", "attach_strict"):
+            if not 0.0 <= float(getattr(self, name)) <= 1.0:
+                raise ConfigError(f"segmenter option {name} must be in [0, 1], got {getattr(self, name)!r}")
+        if not float(self.small_contact) >= 0:
+            raise ConfigError(f"segmenter option small_contact must be >= 0, got {self.small_contact!r}")
+        for name in ("max_attached", "colour_fill_px"):
+            v = getattr(self, name)
+            if not isinstance(v, (int, np.integer)) or v < 0:
+                raise ConfigError(f"segmenter option {name} must be an integer >= 0, got {v!r}")
         for name in ("ramp_window_px", "reach_px", "min_area_px", "work_width_px", "plane_iterations"):
             v = getattr(self, name)
             if not isinstance(v, (int, np.integer)) or v < 1:
@@ -108,6 +132,8 @@ class Segmentation:
     support_source: str = "none"
     heights_m: np.ndarray | None = None
     timings_ms: dict[str, float] = field(default_factory=dict)
+    #: instance id -> the instances attached to it (offered among its part proposals, kind ``attached``)
+    attached: dict[int, list[int]] = field(default_factory=dict)
 
     @property
     def ids(self) -> list[int]:
@@ -135,6 +161,7 @@ class Segmentation:
             out.append({"id": i, "pixels": int(m.sum()),
                         "box_xyxy": [int(u.min()), int(v.min()), int(u.max()) + 1, int(v.max()) + 1],
                         "height_m": round(float(np.percentile(h, 95)), 4) if len(h) else None,
+                        "attached": list(self.attached.get(i, [])),
                         "parts": [{"index": k + 1, "bit": k, "kind": p.kind, "axis": p.axis, "pixels": p.pixels}
                                   for k, p in enumerate(self.parts.get(i, [])[:MAX_PROPOSALS])]})
         return out
@@ -160,6 +187,45 @@ def _colour_features(rgb: np.ndarray) -> np.ndarray:
     out[..., 1] = f[..., 1] / s
     out[..., 2] = np.log(s) * 0.08  # intensity counts less than chromaticity
     return out
+
+
+def _atom_chroma(atoms: np.ndarray, n: int, feat: np.ndarray) -> np.ndarray:
+    """(n + 1, 2) mean chromaticity of every atom (row 0 unused)."""
+    idx = atoms.ravel()
+    cnt = np.maximum(np.bincount(idx, minlength=n + 1), 1).astype(np.float64)
+    return np.stack([np.bincount(idx, weights=feat[..., c].ravel().astype(np.float64), minlength=n + 1) / cnt
+                     for c in range(2)], axis=1).astype(np.float32)
+
+
+def _colour_regions(atoms: np.ndarray, labels: np.ndarray, n: int, feat: np.ndarray, same: float) -> np.ndarray:
+    """(H, W) int32 colour regions: within each instance, its atoms grouped by mean chromaticity
+    (single linkage, ``same`` apart at most); 0 outside the instances. A handle, a blade or a
+    lid of its own colour is one region (a part proposal, :func:`propose_parts`)."""
+    cols = _atom_chroma(atoms, n, feat)
+    idx = atoms.ravel()
+    inst = np.zeros(n + 1, np.int64)
+    inst[idx] = labels.ravel()
+    parent = np.arange(n + 1)
+
+    def find(a: int) -> int:
+        while parent[a] != a:
+            parent[a] = parent[parent[a]]
+            a = parent[a]
+        return a
+
+    present = np.unique(idx[idx > 0])
+    for i in np.unique(inst[present]):
+        mem = present[inst[present] == i]
+        if len(mem) < 2:
+            continue
+        d = np.abs(cols[mem][:, None, :] - cols[mem][None, :, :]).sum(axis=2)
+        for x, y in zip(*np.nonzero(np.triu(d < same, 1))):
+            ra, rb = find(int(mem[x])), find(int(mem[y]))
+            if ra != rb:
+                parent[max(ra, rb)] = min(ra, rb)
+    for a in range(n + 1):
+        parent[a] = find(a)
+    return parent[atoms].astype(np.int32)
 
 
 def _table_colour_distance(feat: np.ndarray, table: np.ndarray) -> np.ndarray:
@@ -246,7 +312,7 @@ def _merge_atoms(atoms: np.ndarray, n: int, z: np.ndarray, valid: np.ndarray, rg
         return a
 
     if n < 2:
-        return parent
+        return parent, []
     H, W = atoms.shape
     border = (atoms > 0) & (ndi.minimum_filter(atoms, size=3, mode="nearest") != ndi.maximum_filter(
         atoms, size=3, mode="nearest"))
@@ -282,7 +348,7 @@ def _merge_atoms(atoms: np.ndarray, n: int, z: np.ndarray, valid: np.ndarray, rg
             if k == reach:
                 break
     if not pair_keys:
-        return parent
+        return parent, []
     keys = np.concatenate(pair_keys)
     close = np.concatenate(close_list)
     strict = np.concatenate(strict_list)
@@ -298,9 +364,13 @@ def _merge_atoms(atoms: np.ndarray, n: int, z: np.ndarray, valid: np.ndarray, rg
     cols = np.stack([np.bincount(idx, weights=rgb[..., c].ravel().astype(np.float64), minlength=n + 1)
                      for c in range(3)], axis=1) / np.maximum(cnt, 1)[:, None] + 4.0
     chroma = cols[:, :2] / cols.sum(axis=1, keepdims=True)
-    min_contact = max(3, int(4 * scale))
+    base_contact = max(3, int(4 * scale))
+    loose: list[tuple[int, int]] = []
     for key, na, nk, nc, ns in zip(uk, n_all, n_known, n_close, n_strict):
         a, b = int(key // (n + 1)), int(key % (n + 1))
+        # a small atom (a scissors' ring, a thin handle's end) touches along a short contact only
+        small = float(np.sqrt(min(cnt[a], cnt[b])))
+        min_contact = min(base_contact, max(2.0, cfg.small_contact * small))
         if na < min_contact:
             continue
         same_colour = float(np.abs(chroma[a] - chroma[b]).sum()) < 0.5 * cfg.chroma_edge
@@ -310,13 +380,15 @@ def _merge_atoms(atoms: np.ndarray, n: int, z: np.ndarray, valid: np.ndarray, rg
         else:
             # two colours: one object only where the surface continues along a long contact
             merge = nk >= 2 * min_contact and ns >= 0.8 * nk
+            if not merge and nk >= 2 * min_contact and nc >= cfg.attach_close * nk and ns >= cfg.attach_strict * nk:
+                loose.append((a, b))
         if merge:
             ra, rb = find(a), find(b)
             if ra != rb:
                 parent[max(ra, rb)] = min(ra, rb)
     for a in range(n + 1):
         parent[a] = find(a)
-    return parent
+    return parent, [(a, b) for a, b in loose if parent[a] != parent[b]]
 
 
 def _instances(rgb: np.ndarray, z: np.ndarray, K: CameraIntrinsics, T_world_camera: np.ndarray | None,
@@ -396,18 +468,27 @@ def _instances(rgb: np.ndarray, z: np.ndarray, K: CameraIntrinsics, T_world_came
     # the continuity test: median-filtered depth (noise down, steps kept sharp)
     zmed = ndi.median_filter(z, size=3, mode="nearest")
     vmed = valid & (zmed > 0)
-    roots = _merge_atoms(atoms, n_atoms, zmed, vmed, rgb, pix_m, 0.6 * sigma_z, cfg, scale)
-    merged = roots[atoms]
+    roots, loose = _merge_atoms(atoms, n_atoms, zmed, vmed, rgb, pix_m, 0.6 * sigma_z, cfg, scale)
     timings["merge"] = (time.perf_counter() - t0) * 1e3
     t0 = time.perf_counter()
-    # fill the cut and hole pixels of the foreground from the nearest atom within fill_px
+    # fill the cut and hole pixels of the foreground from the nearest atom within fill_px, or within
+    # colour_fill_px where the pixel has that atom's colour (a handle's side lost to its edge ramp)
     fill = max(1, int(round(cfg.fill_px * scale)))
-    todo = fg & (merged == 0)
+    far = max(fill, int(round(cfg.colour_fill_px * scale)))
+    todo = fg & (atoms == 0)
     if todo.any():
-        dist, (iv, iu) = ndi.distance_transform_edt(merged == 0, return_indices=True)
+        dist, (iv, iu) = ndi.distance_transform_edt(atoms == 0, return_indices=True)
+        atoms = atoms.copy()
         take = todo & (dist <= fill)
-        merged = merged.copy()
-        merged[take] = merged[iv[take], iu[take]]
+        if far > fill:
+            cand = todo & ~take & (dist <= far)
+            if cand.any():
+                cols = _atom_chroma(atoms, n_atoms, feat)
+                near = atoms[iv[cand], iu[cand]]
+                dch = np.abs(feat[..., :2][cand] - cols[near]).sum(axis=1)
+                take[cand] = dch < 0.5 * cfg.chroma_edge
+        atoms[take] = atoms[iv[take], iu[take]]
+    merged = roots[atoms]
     # holes inside an instance (no depth, table-like colour: a reflection) stay out; drop specks
     ids, counts = np.unique(merged[merged > 0], return_counts=True)
     min_area = max(8, int(cfg.min_area_px * scale * scale))
@@ -416,8 +497,15 @@ def _instances(rgb: np.ndarray, z: np.ndarray, K: CameraIntrinsics, T_world_came
     lut = np.zeros(int(merged.max()) + 1, np.uint16)
     lut[order] = np.arange(1, len(order) + 1, dtype=np.uint16)
     labels = lut[merged]
+    attached: dict[int, set[int]] = {}
+    for a, b in loose:
+        ia, ib = int(lut[roots[a]]), int(lut[roots[b]])
+        if ia and ib and ia != ib:
+            attached.setdefault(ia, set()).add(ib)
+            attached.setdefault(ib, set()).add(ia)
+    regions = _colour_regions(np.where(labels > 0, atoms, 0), labels, n_atoms, feat, 0.5 * cfg.chroma_edge)
     timings["fill"] = (time.perf_counter() - t0) * 1e3
-    return labels, plane, source, h, np.where(vm, zs, 0).astype(np.float32)
+    return labels, plane, source, h, np.where(vm, zs, 0).astype(np.float32), regions, attached
 
 
 # --------------------------------------------------------------------------
@@ -451,16 +539,29 @@ def segment_tabletop(rgb: np.ndarray, depth_m: np.ndarray, intrinsics: CameraInt
     K = intrinsics
     K_s = CameraIntrinsics(z_s.shape[1], z_s.shape[0], K.fx / stride, K.fy / stride,
                            (K.cx + 0.5) / stride - 0.5, (K.cy + 0.5) / stride - 0.5) if stride > 1 else K
-    labels_s, plane, source, h_s, zs_s = _instances(r_s, z_s, K_s, T_world_camera, cfg, timings)
+    labels_s, plane, source, h_s, zs_s, regions_s, attached = _instances(r_s, z_s, K_s, T_world_camera, cfg, timings)
     t0 = time.perf_counter()
     props: dict[int, list[PartProposal]] = {}
+    offered: dict[int, list[int]] = {}
     if parts:
         T_sc = plane.T_support_camera()
         boxes = ndi.find_objects(labels_s)
         for i, sl in enumerate(boxes, 1):
             if sl is None:
                 continue
-            props[i] = propose_parts(labels_s == i, zs_s, K_s, T_sc, max_proposals, sl)
+            props[i] = propose_parts(labels_s == i, zs_s, K_s, T_sc, max_proposals, sl, regions=regions_s)
+        # the instances attached to one (a handle the strict test cut off its body, or a neighbour
+        # touching it) follow its whole as proposals of their own: the picker may take them as the part
+        for i, js in attached.items():
+            if i not in props:
+                continue
+            extra = []
+            offered[i] = sorted(js, key=lambda j: -int((labels_s == j).sum()))[: cfg.max_attached]
+            for j in offered[i]:
+                sl = boxes[j - 1]
+                extra.append(PartProposal((labels_s[sl] == j).copy(), (sl[0].start, sl[0].stop, sl[1].start,
+                                          sl[1].stop), labels_s.shape, "attached", f"instance {j}"))
+            props[i] = (props[i][:1] + extra + props[i][1:])[:max_proposals]
     timings["parts"] = (time.perf_counter() - t0) * 1e3
     labels = _upsample(labels_s, stride, (H, W))
     if stride > 1:
@@ -470,4 +571,5 @@ def segment_tabletop(rgb: np.ndarray, depth_m: np.ndarray, intrinsics: CameraInt
     else:
         heights = h_s
     timings["total"] = (time.perf_counter() - t_all) * 1e3
-    return Segmentation(labels, props, plane, source, heights, timings)
+    return Segmentation(labels, props, plane, source, heights, timings,
+                        {i: sorted(js) for i, js in sorted(offered.items()) if js})
