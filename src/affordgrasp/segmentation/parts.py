@@ -67,20 +67,19 @@ def _profile_breaks(t: np.ndarray, values: np.ndarray | None, n_bins: int, max_b
         prof = cnt
     else:
         order = np.lexsort((values, b))
-        bs, vs = b[order], values[order]
-        starts = np.searchsorted(bs, np.arange(n_bins))
-        ends = np.searchsorted(bs, np.arange(n_bins), side="right")
-        prof = np.zeros(n_bins)
-        for k in range(n_bins):
-            if ends[k] > starts[k]:
-                seg = vs[starts[k]:ends[k]]
-                m = len(seg)
-                if stat == "p90":
-                    prof[k] = seg[min(m - 1, int(0.9 * m))]
-                else:
-                    prof[k] = seg[min(m - 1, int(0.95 * m))] - seg[int(0.05 * m)]
-        # empty bins take their neighbours' values
+        vs = values[order]
+        ends = np.cumsum(cnt).astype(np.int64)
+        starts = ends - cnt.astype(np.int64)
+        m = cnt.astype(np.int64)
         empty = cnt == 0
+        last = np.maximum(ends - 1, 0)
+        if stat == "p90":
+            prof = vs[np.minimum(starts + (0.9 * m).astype(np.int64), last)]
+        else:
+            prof = (vs[np.minimum(starts + (0.95 * m).astype(np.int64), last)]
+                    - vs[np.minimum(starts + (0.05 * m).astype(np.int64), last)])
+        prof = np.where(empty, 0.0, prof).astype(np.float64)
+        # empty bins take their neighbours' values
         if empty.all():
             return []
         if empty.any():
@@ -136,7 +135,7 @@ def propose_parts(mask: np.ndarray, depth_m: np.ndarray, intrinsics: CameraIntri
 
     * the whole instance;
     * in the top view (the footprint on the table, 4 mm cells): the thick core an opening with a
-      disc of radius 8 / 14 / 22 mm keeps, and the thin protrusions it takes off (a handle, a
+      disc of radius 14 / 22 mm keeps, and the thin protrusions it takes off (a handle, a
       spout, a pan's handle);
     * slabs between the breaks of the width and thickness profiles along the footprint's long
       axis (a handle against a head, a blade or a bowl; rings against blades);
@@ -144,9 +143,8 @@ def propose_parts(mask: np.ndarray, depth_m: np.ndarray, intrinsics: CameraIntri
       bowl, a neck above a body, a lid).
     * with ``regions`` ((H, W) int labels, e.g. the instance's colour regions): each region inside the
       instance (a handle, a blade, rings or a lid of their own colour);
-    * in the image: slabs between the breaks of the silhouette's width along the image direction of
-      "up", and the silhouette's thin protrusions (openings of 10 / 18 mm), for parts whose depth the
-      sensor lost (a glass's stem, a dark handle).
+    * in the image: the silhouette's thin protrusions (openings of 10 / 18 mm), for parts whose depth
+      the sensor lost (a glass's stem, a dark handle).
 
     The kinds are interleaved (one of each in turn) before the budget is applied.
 
@@ -197,7 +195,8 @@ def propose_parts(mask: np.ndarray, depth_m: np.ndarray, intrinsics: CameraIntri
                 cands.append((reg == j, "colour", "region"))
     # top-view footprint: protrusions off the thick core
     cell = 0.004
-    lo1, lo2 = np.percentile(t1, 1) - 2 * cell, np.percentile(t2, 1) - 2 * cell
+    p1_1, p1_99 = np.percentile(t1, [1, 99])
+    lo1, lo2 = p1_1 - 2 * cell, np.percentile(t2, 1) - 2 * cell
     i1 = np.clip(((t1 - lo1) / cell).astype(int), 0, None)
     i2 = np.clip(((t2 - lo2) / cell).astype(int), 0, None)
     n1, n2 = min(int(i1.max()) + 3, 200), min(int(i2.max()) + 3, 200)
@@ -205,7 +204,7 @@ def propose_parts(mask: np.ndarray, depth_m: np.ndarray, intrinsics: CameraIntri
     occ = np.zeros((n1, n2), bool)
     occ[i1, i2] = True
     occ = ndi.binary_fill_holes(ndi.binary_closing(occ, structure=np.ones((3, 3), bool)))
-    for r_m in (0.008, 0.014, 0.022):
+    for r_m in (0.014, 0.022):
         r = int(round(r_m / cell))
         if 2 * r + 1 > min(n1, n2):
             continue
@@ -228,7 +227,7 @@ def propose_parts(mask: np.ndarray, depth_m: np.ndarray, intrinsics: CameraIntri
         if len(big) > 1:
             cands.append((np.isin(px_lab, big), "protrusion", tag))
     # slabs along the long axis: breaks of the width (spread across) and of the thickness (height)
-    ext1 = float(np.percentile(t1, 99) - np.percentile(t1, 1))
+    ext1 = float(p1_99 - p1_1)
     nb = int(np.clip(ext1 / 0.005, 8, 48))
     br = _profile_breaks(t1, np.abs(t2), nb, 3, "p90")
     br += [b for b in _profile_breaks(t1, hgt, nb, 2, "p90") if all(abs(b - q) > 0.08 * ext1 for q in br)]
@@ -244,20 +243,10 @@ def propose_parts(mask: np.ndarray, depth_m: np.ndarray, intrinsics: CameraIntri
         brh = _profile_breaks(hgt, wide, nbh, 3, "spread")
         for sel in _slabs(hgt, brh):
             cands.append((sel, "slab", "up"))
-    # in the image: the silhouette's width along the image direction of "up" (a standing object's
-    # stem or neck when the sensor lost its depth) and the thin protrusions of the silhouette
+    # in the image: the thin protrusions of the silhouette (a handle, a stem whose depth the sensor
+    # lost). (Slabs between the breaks of the silhouette's width along the image's "up" were tried
+    # too: on the development scenes no target part was found by them alone, and they were dropped.)
     pc = np.median(np.stack([rx * z, ry * z, z], axis=1), axis=0)
-    up_cam = T[2, :3]
-    uv = K.project(np.stack([pc, pc + 0.02 * up_cam]))
-    upd = uv[1] - uv[0]
-    if np.linalg.norm(upd) > 1e-6:
-        upd = upd / np.linalg.norm(upd)
-        tu = lu * upd[0] + lv * upd[1]
-        ext = float(tu.max() - tu.min())
-        if ext > 8:
-            bru = _profile_breaks(tu, None, int(np.clip(ext / 2.0, 8, 48)), 3, "count")
-            for sel in _slabs(tu, bru):
-                cands.append((sel, "slab", "image-up"))
     pix_m = float(pc[2]) / K.fx
     for r_m in (0.010, 0.018):
         r = int(round(r_m / max(pix_m, 1e-5)))
@@ -273,7 +262,7 @@ def propose_parts(mask: np.ndarray, depth_m: np.ndarray, intrinsics: CameraIntri
         sizes = np.bincount(px_lab, minlength=k + 1)[1:]
         for j in [j + 1 for j in np.argsort(-sizes) if sizes[j] >= max(8, 0.03 * n_px)][:2]:
             cands.append((px_lab == j, "protrusion", f"image r={r_m * 1000:.0f}mm"))
-    # one of each kind in turn (top-view protrusions, long-axis slabs, height slabs, image slabs,
+    # one of each kind in turn (colour regions, top-view protrusions, long-axis slabs, height slabs,
     # image protrusions), so that a short budget still holds every kind
     groups: dict[str, list] = {}
     for c_ in cands:

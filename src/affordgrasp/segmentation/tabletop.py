@@ -74,6 +74,8 @@ class SegmenterConfig:
     continuity_m: float = 0.006
     #: segments smaller than this (pixels at 640 px width) are dropped
     min_area_px: int = 120
+    #: segments smaller than this (pixels at 640 px width) get no part proposals but the whole
+    min_parts_area_px: int = 400
     #: cut and hole pixels join an atom no farther than this (pixels)
     fill_px: int = 4
     #: ... and no farther than this when they have the atom's colour (pixels)
@@ -104,7 +106,7 @@ class SegmenterConfig:
                 raise ConfigError(f"segmenter option {name} must be in [0, 1], got {getattr(self, name)!r}")
         if not float(self.small_contact) >= 0:
             raise ConfigError(f"segmenter option small_contact must be >= 0, got {self.small_contact!r}")
-        for name in ("max_attached", "colour_fill_px"):
+        for name in ("max_attached", "colour_fill_px", "min_parts_area_px"):
             v = getattr(self, name)
             if not isinstance(v, (int, np.integer)) or v < 0:
                 raise ConfigError(f"segmenter option {name} must be an integer >= 0, got {v!r}")
@@ -178,6 +180,22 @@ def _window_min_max(z: np.ndarray, valid: np.ndarray, size: int) -> tuple[np.nda
     return lo, hi
 
 
+def _median3x3(z: np.ndarray) -> np.ndarray:
+    """3x3 median with edge replication, equal to ``ndimage.median_filter(z, 3, mode="nearest")``,
+    by a 19-exchange selection network on the nine shifted images (several times faster)."""
+    zp = np.pad(z, 1, mode="edge")
+    H, W = z.shape
+    p = [zp[dv: dv + H, du: du + W] for dv in range(3) for du in range(3)]
+
+    def srt(a: int, b: int) -> None:
+        p[a], p[b] = np.minimum(p[a], p[b]), np.maximum(p[a], p[b])
+
+    for a, b in ((1, 2), (4, 5), (7, 8), (0, 1), (3, 4), (6, 7), (1, 2), (4, 5), (7, 8), (0, 3), (5, 8),
+                 (4, 7), (3, 6), (1, 4), (2, 5), (4, 7), (4, 2), (6, 4), (4, 2)):
+        srt(a, b)
+    return np.ascontiguousarray(p[4])
+
+
 def _colour_features(rgb: np.ndarray) -> np.ndarray:
     """(H, W, 3) float32: two chromaticities and a log-intensity (shading and shadows move the last)."""
     f = rgb.astype(np.float32) + 4.0
@@ -248,9 +266,11 @@ def _table_colour_distance(feat: np.ndarray, table: np.ndarray) -> np.ndarray:
     # an object by a chromaticity step under 1 % or an intensity step under ~10 %
     cov = cov + np.diag([0.008 ** 2, 0.008 ** 2, 0.01 ** 2])
     inv = np.linalg.inv(cov).astype(np.float32)
-    x = (feat - med.astype(np.float32)).reshape(-1, 3)
-    d2 = ((x @ inv) * x).sum(axis=1)
-    return np.sqrt(np.maximum(d2, 0.0)).reshape(feat.shape[:2]).astype(np.float32)
+    x = [feat[..., c] - np.float32(med[c]) for c in range(3)]
+    # x^T inv x on the three planes (a (N, 3) @ (3, 3) product is slow for so small an inner size)
+    d2 = (inv[0, 0] * x[0] * x[0] + inv[1, 1] * x[1] * x[1] + inv[2, 2] * x[2] * x[2]
+          + 2 * (inv[0, 1] * x[0] * x[1] + inv[0, 2] * x[0] * x[2] + inv[1, 2] * x[1] * x[2]))
+    return np.sqrt(np.maximum(d2, 0.0)).astype(np.float32)
 
 
 def _support(points: np.ndarray, T_world_camera: np.ndarray | None, cfg: SegmenterConfig):
@@ -277,11 +297,18 @@ def _subsample(rgb: np.ndarray, depth: np.ndarray, stride: int) -> tuple[np.ndar
         return rgb, depth
     H, W = depth.shape
     h, w = H // stride, W // stride
-    r = rgb[: h * stride, : w * stride].reshape(h, stride, w, stride, 3).mean(axis=(1, 3)).astype(np.uint8)
-    zb = depth[: h * stride, : w * stride].reshape(h, stride, w, stride)
-    ok = np.isfinite(zb) & (zb > 0)
-    n = ok.sum(axis=(1, 3))
-    s = np.where(ok, zb, 0).sum(axis=(1, 3))
+    # block sums as stride * stride strided slices (much faster than reductions over a reshaped view)
+    rs = np.zeros((h, w, 3), np.uint32)
+    s = np.zeros((h, w), np.float32)
+    n = np.zeros((h, w), np.int32)
+    for dv in range(stride):
+        for du in range(stride):
+            rs += rgb[dv: h * stride: stride, du: w * stride: stride]
+            zb = depth[dv: h * stride: stride, du: w * stride: stride]
+            ok = np.isfinite(zb) & (zb > 0)
+            s += np.where(ok, zb, np.float32(0))
+            n += ok
+    r = (rs // (stride * stride)).astype(np.uint8)
     z = np.where(n >= (stride * stride + 1) // 2, s / np.maximum(n, 1), 0).astype(np.float32)
     return r, z
 
@@ -466,7 +493,7 @@ def _instances(rgb: np.ndarray, z: np.ndarray, K: CameraIntrinsics, T_world_came
     t0 = time.perf_counter()
     pix_m = (np.where(valid, z, z_ref) / np.float32(K.fx)).astype(np.float32)
     # the continuity test: median-filtered depth (noise down, steps kept sharp)
-    zmed = ndi.median_filter(z, size=3, mode="nearest")
+    zmed = _median3x3(z)
     vmed = valid & (zmed > 0)
     roots, loose = _merge_atoms(atoms, n_atoms, zmed, vmed, rgb, pix_m, 0.6 * sigma_z, cfg, scale)
     timings["merge"] = (time.perf_counter() - t0) * 1e3
@@ -545,9 +572,16 @@ def segment_tabletop(rgb: np.ndarray, depth_m: np.ndarray, intrinsics: CameraInt
     offered: dict[int, list[int]] = {}
     if parts:
         T_sc = plane.T_support_camera()
+        scale_s = labels_s.shape[1] / 640.0
         boxes = ndi.find_objects(labels_s)
         for i, sl in enumerate(boxes, 1):
             if sl is None:
+                continue
+            mask_i = labels_s[sl] == i
+            if mask_i.sum() < cfg.min_parts_area_px * (scale_s * scale_s):
+                # too small to have parts worth a proposal (a fragment, a cap): the whole only
+                props[i] = [PartProposal(mask_i, (sl[0].start, sl[0].stop, sl[1].start, sl[1].stop),
+                                         labels_s.shape, "whole")]
                 continue
             props[i] = propose_parts(labels_s == i, zs_s, K_s, T_sc, max_proposals, sl, regions=regions_s)
         # the instances attached to one (a handle the strict test cut off its body, or a neighbour
