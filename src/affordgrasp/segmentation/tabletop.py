@@ -88,6 +88,11 @@ class SegmenterConfig:
     #: joined a simulated pan to its handle but, on a real sensor's smoothed depth, the touching
     #: objects of a cluttered table too.)
     attach_close: float = 0.8
+    #: ... but merged when the two make an island of the foreground by themselves (nothing else
+    #: touches them) and have one colour, or one is elongated (principal axes ``end_elongation``
+    #: to 1 or more) and they touch at its end (:func:`_join_island_pairs`)
+    island_pairs: bool = True
+    end_elongation: float = 2.0
     attach_strict: float = 0.2
     max_attached: int = 3
     #: images wider than this are processed on a subsampled grid (pixels)
@@ -348,7 +353,7 @@ def _merge_atoms(atoms: np.ndarray, n: int, z: np.ndarray, valid: np.ndarray, rg
     za = z[bv, bu]
     va = valid[bv, bu]
     reach = max(2, int(round(cfg.reach_px * scale)))
-    pair_keys, close_list, strict_list, known_list = [], [], [], []
+    pair_keys, close_list, strict_list, known_list, pos_v, pos_u = [], [], [], [], [], []
     for dy, dx in ((0, 1), (1, 0), (0, -1), (-1, 0), (1, 1), (1, -1), (-1, 1), (-1, -1)):
         for k in range(1, reach + 1):
             v2, u2 = bv + dy * k, bu + dx * k
@@ -371,6 +376,8 @@ def _merge_atoms(atoms: np.ndarray, n: int, z: np.ndarray, valid: np.ndarray, rg
             # strict: no allowance for a steep surface (two colours must meet on one surface)
             strict_list.append(both & (dzz < tol - 1.5 * pix_m[bv[sel], bu[sel]] * dist_px))
             known_list.append(both)
+            pos_v.append(bv[sel] + 0.5 * dy * k)
+            pos_u.append(bu[sel] + 0.5 * dx * k)
             # a pixel that found another atom at distance k does not look farther in that direction
             if k == reach:
                 break
@@ -391,9 +398,12 @@ def _merge_atoms(atoms: np.ndarray, n: int, z: np.ndarray, valid: np.ndarray, rg
     cols = np.stack([np.bincount(idx, weights=rgb[..., c].ravel().astype(np.float64), minlength=n + 1)
                      for c in range(3)], axis=1) / np.maximum(cnt, 1)[:, None] + 4.0
     chroma = cols[:, :2] / cols.sum(axis=1, keepdims=True)
+    # where each pair touches: the mean of its facing points
+    at_v = np.bincount(inv, weights=np.concatenate(pos_v), minlength=len(uk)) / np.maximum(n_all, 1)
+    at_u = np.bincount(inv, weights=np.concatenate(pos_u), minlength=len(uk)) / np.maximum(n_all, 1)
     base_contact = max(3, int(4 * scale))
-    loose: list[tuple[int, int]] = []
-    for key, na, nk, nc, ns in zip(uk, n_all, n_known, n_close, n_strict):
+    loose: list[tuple[int, int, float, float, bool]] = []
+    for key, na, nk, nc, ns, cv_, cu_ in zip(uk, n_all, n_known, n_close, n_strict, at_v, at_u):
         a, b = int(key // (n + 1)), int(key % (n + 1))
         # a small atom (a scissors' ring, a thin handle's end) touches along a short contact only
         small = float(np.sqrt(min(cnt[a], cnt[b])))
@@ -404,18 +414,103 @@ def _merge_atoms(atoms: np.ndarray, n: int, z: np.ndarray, valid: np.ndarray, rg
         if same_colour:
             # one colour on both sides of a cut: one object (a rim, a handle cut off by its ramp)
             merge = (nk >= min_contact and nc >= 0.5 * nk) or nk < 0.2 * na
+            if not merge:  # one colour across a depth step: a glass's bowl over its foot
+                loose.append((a, b, float(cv_), float(cu_), True))
         else:
             # two colours: one object only where the surface continues along a long contact
             merge = nk >= 2 * min_contact and ns >= 0.8 * nk
             if not merge and nk >= 2 * min_contact and nc >= cfg.attach_close * nk and ns >= cfg.attach_strict * nk:
-                loose.append((a, b))
+                loose.append((a, b, float(cv_), float(cu_), False))
         if merge:
             ra, rb = find(a), find(b)
             if ra != rb:
                 parent[max(ra, rb)] = min(ra, rb)
     for a in range(n + 1):
         parent[a] = find(a)
-    return parent, [(a, b) for a, b in loose if parent[a] != parent[b]]
+    return parent, [x for x in loose if parent[x[0]] != parent[x[1]]]
+
+
+def _elongated_end(seg: np.ndarray, at_v: float, at_u: float, elongation: float) -> bool:
+    """Whether the (H, W) bool segment is elongated (principal axes at least ``elongation`` to 1)
+    and the point (at_v, at_u) lies at one of its ends (the outer fifths of its length)."""
+    vs, us = np.nonzero(seg)
+    if len(vs) < 10:
+        return False
+    cov = np.cov(np.stack([vs, us]).astype(np.float64))
+    w, vec = np.linalg.eigh(cov)
+    if w[0] <= 1e-9 or w[1] < elongation ** 2 * w[0]:
+        return False
+    t = abs(float((at_v - vs.mean()) * vec[0, 1] + (at_u - us.mean()) * vec[1, 1]))
+    return t >= 0.6 * float(np.sqrt(3.0 * w[1]))  # half the length of a uniform bar: sqrt(3 var)
+
+
+def _join_island_pairs(merged: np.ndarray, roots: np.ndarray, loose: list, min_area: int, chroma: np.ndarray,
+                       same: float, elongation: float) -> np.ndarray:
+    """Roots with the two segments of an island joined: an island (8-connected foreground with
+    table all round) of exactly two segments of ``min_area`` pixels or more that passed the looser
+    test of :func:`_merge_atoms` is one object, as the classic tabletop pipeline's "one cluster
+    above the plane, one object" has it, when either the two have one colour (``chroma``: mean
+    chromaticity per segment, ``same`` apart at most: a glass's bowl and foot) or one of them is
+    elongated and they touch at its end (a spatula's blade and handle, a pan and its handle; two
+    boxes side by side touch along a side). In a pile, where a cluster holds several objects,
+    nothing merges here (the looser test only offers the neighbour as a part proposal)."""
+    islands, _ = ndi.label(merged > 0, structure=np.ones((3, 3), bool))
+    ids, counts = np.unique(merged[merged > 0], return_counts=True)
+    big = set(int(i) for i in ids[counts >= min_area])
+    members: dict[int, set[int]] = {}
+    where = ndi.find_objects(islands)
+    for k, sl in enumerate(where, 1):
+        if sl is not None:
+            members[k] = set(int(v) for v in np.unique(merged[sl][islands[sl] == k])) & big
+    seg_island = {r: k for k, segs in members.items() for r in segs}
+    roots = roots.copy()
+    pairs = [(int(roots[a]), int(roots[b]), v, u, one) for a, b, v, u, one in loose]
+    # two segments of one colour that share an island though their contact is too short to be tested
+    # (a glass's bowl and foot, joined by a stem a few pixels wide)
+    for segs in members.values():
+        if len(segs) == 2:
+            ra, rb = sorted(segs)
+            pairs.append((ra, rb, 0.0, 0.0, True))
+    done: set[int] = set()
+    for ra, rb, v, u, _one in pairs:
+        if ra == rb or ra not in big or rb not in big:
+            continue
+        k = seg_island.get(ra)
+        if k is None or k in done or k != seg_island.get(rb) or len(members[k]) != 2:
+            continue
+        if float(np.abs(chroma[ra] - chroma[rb]).sum()) < same:
+            join = True
+        else:
+            sl = where[k - 1]
+            sub = np.where(islands[sl] == k, merged[sl], 0)
+            v0, u0 = sl[0].start, sl[1].start
+            join = (v, u) != (0.0, 0.0) and any(_elongated_end(sub == r, v - v0, u - u0, elongation) for r in (ra, rb))
+        if join:
+            roots[roots == max(ra, rb)] = min(ra, rb)
+            done.add(k)
+    return roots
+
+
+def _attached_groups(i: int, attached: dict[int, set[int]], chroma: np.ndarray, same: float) -> list[list[int]]:
+    """Groups of two or more instances of one colour, linked through ``attached`` (not through
+    ``i``), that start at one attached to ``i``: a kettle's handle that depth steps cut in pieces,
+    offered whole among the kettle's proposals."""
+    out: list[list[int]] = []
+    seen: set[int] = set()
+    for j in sorted(attached.get(i, ())):
+        if j in seen:
+            continue
+        group, todo = {j}, [j]
+        while todo:
+            a = todo.pop()
+            for b in attached.get(a, ()):
+                if b != i and b not in group and float(np.abs(chroma[a] - chroma[b]).sum()) < same:
+                    group.add(b)
+                    todo.append(b)
+        seen |= group
+        if len(group) >= 2:
+            out.append(sorted(group))
+    return out
 
 
 def _instances(rgb: np.ndarray, z: np.ndarray, K: CameraIntrinsics, T_world_camera: np.ndarray | None,
@@ -516,23 +611,29 @@ def _instances(rgb: np.ndarray, z: np.ndarray, K: CameraIntrinsics, T_world_came
                 take[cand] = dch < 0.5 * cfg.chroma_edge
         atoms[take] = atoms[iv[take], iu[take]]
     merged = roots[atoms]
+    min_area = max(8, int(cfg.min_area_px * scale * scale))
+    if cfg.island_pairs:
+        chroma = _atom_chroma(merged, int(merged.max()), feat)
+        roots = _join_island_pairs(merged, roots, loose, min_area, chroma, 0.5 * cfg.chroma_edge,
+                                   cfg.end_elongation)
+        merged = roots[atoms]
     # holes inside an instance (no depth, table-like colour: a reflection) stay out; drop specks
     ids, counts = np.unique(merged[merged > 0], return_counts=True)
-    min_area = max(8, int(cfg.min_area_px * scale * scale))
     keep = ids[counts >= min_area]
     order = keep[np.argsort(-counts[counts >= min_area], kind="stable")]
     lut = np.zeros(int(merged.max()) + 1, np.uint16)
     lut[order] = np.arange(1, len(order) + 1, dtype=np.uint16)
     labels = lut[merged]
     attached: dict[int, set[int]] = {}
-    for a, b in loose:
+    for a, b, *_ in loose:
         ia, ib = int(lut[roots[a]]), int(lut[roots[b]])
         if ia and ib and ia != ib:
             attached.setdefault(ia, set()).add(ib)
             attached.setdefault(ib, set()).add(ia)
     regions = _colour_regions(np.where(labels > 0, atoms, 0), labels, n_atoms, feat, 0.5 * cfg.chroma_edge)
     timings["fill"] = (time.perf_counter() - t0) * 1e3
-    return labels, plane, source, h, np.where(vm, zs, 0).astype(np.float32), regions, attached
+    inst_chroma = _atom_chroma(labels.astype(np.int64), len(order), feat)
+    return labels, plane, source, h, np.where(vm, zs, 0).astype(np.float32), regions, attached, inst_chroma
 
 
 # --------------------------------------------------------------------------
@@ -566,7 +667,8 @@ def segment_tabletop(rgb: np.ndarray, depth_m: np.ndarray, intrinsics: CameraInt
     K = intrinsics
     K_s = CameraIntrinsics(z_s.shape[1], z_s.shape[0], K.fx / stride, K.fy / stride,
                            (K.cx + 0.5) / stride - 0.5, (K.cy + 0.5) / stride - 0.5) if stride > 1 else K
-    labels_s, plane, source, h_s, zs_s, regions_s, attached = _instances(r_s, z_s, K_s, T_world_camera, cfg, timings)
+    labels_s, plane, source, h_s, zs_s, regions_s, attached, inst_chroma = _instances(
+        r_s, z_s, K_s, T_world_camera, cfg, timings)
     t0 = time.perf_counter()
     props: dict[int, list[PartProposal]] = {}
     offered: dict[int, list[int]] = {}
@@ -595,6 +697,13 @@ def segment_tabletop(rgb: np.ndarray, depth_m: np.ndarray, intrinsics: CameraInt
                 sl = boxes[j - 1]
                 extra.append(PartProposal((labels_s[sl] == j).copy(), (sl[0].start, sl[0].stop, sl[1].start,
                                           sl[1].stop), labels_s.shape, "attached", f"instance {j}"))
+            for group in _attached_groups(i, attached, inst_chroma, 0.5 * cfg.chroma_edge)[: cfg.max_attached]:
+                m = np.isin(labels_s, group)
+                vs, us = np.nonzero(m)
+                v0, v1, u0, u1 = int(vs.min()), int(vs.max()) + 1, int(us.min()), int(us.max()) + 1
+                extra.append(PartProposal(m[v0:v1, u0:u1].copy(), (v0, v1, u0, u1), labels_s.shape, "attached",
+                                          "instances " + "+".join(str(g) for g in group)))
+                offered[i] = sorted(set(offered[i]) | set(group))
             props[i] = (props[i][:1] + extra + props[i][1:])[:max_proposals]
     timings["parts"] = (time.perf_counter() - t0) * 1e3
     labels = _upsample(labels_s, stride, (H, W))
