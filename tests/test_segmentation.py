@@ -188,6 +188,29 @@ def test_attached_instances_are_symmetric_whole_proposals():
     assert not any(p.kind == "attached" for ps in none.parts.values() for p in ps)
 
 
+def test_an_isolated_pan_and_its_handle_are_one_object():
+    # alone on the table (an island of two segments), a handle of its own colour that touches the
+    # pan at its end joins it; without the island rule it is only attached
+    rgb, depth, T, inst, _ = render(PAN)
+    seg = segment_tabletop(rgb, depth, K, T)
+    assert len(seg.ids) == 1 and score_instances(seg.instances, inst)["objects"][1]["best_iou"] > 0.9
+    apart = segment_tabletop(rgb, depth, K, T, SegmenterConfig(island_pairs=False))
+    assert len(apart.ids) == 2 and apart.attached == {1: [2], 2: [1]}
+
+
+def test_the_waist_of_a_profile_is_the_stem():
+    from affordgrasp.segmentation.parts import _waist
+
+    rng = np.random.default_rng(0)
+    h = np.concatenate([rng.uniform(0, 0.01, 400), rng.uniform(0.01, 0.05, 120), rng.uniform(0.05, 0.13, 900)])
+    half = np.concatenate([np.full(400, 0.035), np.full(120, 0.005), np.linspace(0.01, 0.04, 900)])
+    w = rng.uniform(-1, 1, len(h)) * half
+    sel = _waist(h, w, 26)
+    stem = (h >= 0.01) & (h < 0.05)
+    assert sel is not None and iou(sel, stem) >= 0.7
+    assert _waist(h, rng.uniform(-0.03, 0.03, len(h)), 26) is None  # a straight cylinder has no waist
+
+
 def test_proposals_of_a_flat_mask_with_no_depth():
     m = np.zeros((H, W), bool)
     m[100:110, 40:200] = True

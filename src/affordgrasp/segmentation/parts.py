@@ -21,10 +21,12 @@ MAX_PROPOSALS = 16
 
 @dataclass
 class PartProposal:
-    """One part proposal inside an instance, kept as a crop: ``crop`` (h, w) bool placed at rows
+    """One part proposal of an instance, kept as a crop: ``crop`` (h, w) bool placed at rows
     ``box[0]:box[1]`` and columns ``box[2]:box[3]`` of an image of ``shape``; ``mask`` is the full
-    (H, W) bool. ``kind``: ``whole``, ``colour``, ``core``, ``protrusion`` or ``slab``; ``axis``: ``long`` or
-    ``up`` for slabs, the opening radius for cores and protrusions."""
+    (H, W) bool. ``kind``: ``whole``, ``colour`` (a colour region), ``attached`` (a neighbour
+    instance, or a group of them, offered as a part: it lies outside the instance), ``core``,
+    ``protrusion``, ``slab`` or ``waist``; ``axis``: ``long`` or ``up`` for slabs, the opening
+    radius for cores and protrusions, ``instance J`` / ``instances J+K`` for attached ones."""
 
     crop: np.ndarray
     box: tuple[int, int, int, int]
@@ -98,6 +100,42 @@ def _profile_breaks(t: np.ndarray, values: np.ndarray | None, n_bins: int, max_b
         if all(abs(pos - p) > 0.1 * (hi - lo) for p in breaks):
             breaks.append(pos)
     return sorted(breaks)
+
+
+def _waist(t: np.ndarray, values: np.ndarray, n_bins: int) -> np.ndarray | None:
+    """The waist along ``t``: the run of bins around the narrowest one (the spread p95 - p5 of
+    ``values`` per bin) no wider than 1.5 times it, where both sides of the run are at least twice
+    as wide (a glass's stem between its foot and bowl, a bottle's neck); None when there is none."""
+    lo, hi = float(t.min()), float(t.max())
+    if hi - lo < 1e-6 or n_bins < 6:
+        return None
+    b = np.clip(((t - lo) / (hi - lo) * n_bins).astype(int), 0, n_bins - 1)
+    cnt = np.bincount(b, minlength=n_bins)
+    order = np.lexsort((values, b))
+    vs = values[order]
+    ends = np.cumsum(cnt)
+    starts = ends - cnt
+    last = np.maximum(ends - 1, 0)
+    width = (vs[np.minimum(starts + (0.95 * cnt).astype(int), last)]
+             - vs[np.minimum(starts + (0.05 * cnt).astype(int), last)])
+    ok = cnt >= 3
+    if ok.sum() < 4:
+        return None
+    inner = np.nonzero(ok)[0][1:-1]  # not the end bins: a waist has both sides
+    if not len(inner):
+        return None
+    k = int(inner[np.argmin(width[inner])])
+    w0 = max(float(width[k]), 1e-4)
+    a, z = k, k
+    while a - 1 >= 0 and (not ok[a - 1] or width[a - 1] <= 2.0 * w0):
+        a -= 1
+    while z + 1 < n_bins and (not ok[z + 1] or width[z + 1] <= 2.0 * w0):
+        z += 1
+    below = width[:a][ok[:a]]
+    above = width[z + 1:][ok[z + 1:]]
+    if not len(below) or not len(above) or below.max() < 2.5 * w0 or above.max() < 2.5 * w0:
+        return None
+    return (b >= a) & (b <= z)
 
 
 def _slabs(t: np.ndarray, breaks: list[float]) -> list[np.ndarray]:
@@ -243,6 +281,9 @@ def propose_parts(mask: np.ndarray, depth_m: np.ndarray, intrinsics: CameraIntri
         brh = _profile_breaks(hgt, wide, nbh, 3, "spread")
         for sel in _slabs(hgt, brh):
             cands.append((sel, "slab", "up"))
+        waist = _waist(hgt, wide, nbh)
+        if waist is not None:
+            cands.append((waist, "waist", "up"))
     # in the image: the thin protrusions of the silhouette (a handle, a stem whose depth the sensor
     # lost). (Slabs between the breaks of the silhouette's width along the image's "up" were tried
     # too: on the development scenes no target part was found by them alone, and they were dropped.)

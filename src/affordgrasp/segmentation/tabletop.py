@@ -446,22 +446,30 @@ def _elongated_end(seg: np.ndarray, at_v: float, at_u: float, elongation: float)
 
 def _join_island_pairs(merged: np.ndarray, roots: np.ndarray, loose: list, min_area: int, chroma: np.ndarray,
                        same: float, elongation: float) -> np.ndarray:
-    """Roots with the two segments of an island joined: an island (8-connected foreground with
-    table all round) of exactly two segments of ``min_area`` pixels or more that passed the looser
-    test of :func:`_merge_atoms` is one object, as the classic tabletop pipeline's "one cluster
-    above the plane, one object" has it, when either the two have one colour (``chroma``: mean
-    chromaticity per segment, ``same`` apart at most: a glass's bowl and foot) or one of them is
+    """Roots with the segments of an island joined. An island (8-connected foreground with table
+    all round) of exactly two segments of ``min_area`` pixels or more (fragments under 15 % of the
+    largest aside) that passed the looser test of :func:`_merge_atoms` is one object, as the
+    classic tabletop pipeline's "one cluster above the plane, one object" has it, when either the
+    two have one colour (``chroma``: mean chromaticity per segment, ``same`` apart at most: a
+    glass's bowl and foot) or one of them is
     elongated and they touch at its end (a spatula's blade and handle, a pan and its handle; two
     boxes side by side touch along a side). In a pile, where a cluster holds several objects,
-    nothing merges here (the looser test only offers the neighbour as a part proposal)."""
+    nothing merges here (the looser test only offers the neighbour as a part proposal). An island
+    of three or four segments of one colour is one object too (a glass cut into bowl, rim and
+    foot)."""
     islands, _ = ndi.label(merged > 0, structure=np.ones((3, 3), bool))
     ids, counts = np.unique(merged[merged > 0], return_counts=True)
     big = set(int(i) for i in ids[counts >= min_area])
     members: dict[int, set[int]] = {}
     where = ndi.find_objects(islands)
+    size = dict(zip((int(i) for i in ids), (int(c) for c in counts)))
     for k, sl in enumerate(where, 1):
         if sl is not None:
-            members[k] = set(int(v) for v in np.unique(merged[sl][islands[sl] == k])) & big
+            segs = set(int(v) for v in np.unique(merged[sl][islands[sl] == k])) & big
+            # an island's major segments: a fragment under 15 % of its largest (an edge's sliver of
+            # mixed colour) neither counts nor blocks
+            top = max((size[r] for r in segs), default=0)
+            members[k] = {r for r in segs if size[r] >= 0.15 * top}
     seg_island = {r: k for k, segs in members.items() for r in segs}
     roots = roots.copy()
     pairs = [(int(roots[a]), int(roots[b]), v, u, one) for a, b, v, u, one in loose]
@@ -472,6 +480,14 @@ def _join_island_pairs(merged: np.ndarray, roots: np.ndarray, loose: list, min_a
             ra, rb = sorted(segs)
             pairs.append((ra, rb, 0.0, 0.0, True))
     done: set[int] = set()
+    # an island of up to four segments of one colour is one object (a glass cut into bowl, rim and foot)
+    for k, segs in members.items():
+        if 3 <= len(segs) <= 4:
+            c = chroma[sorted(segs)]
+            if float(np.abs(c[:, None, :] - c[None, :, :]).sum(axis=2).max()) < same:
+                for r in segs:
+                    roots[roots == r] = min(segs)
+                done.add(k)
     for ra, rb, v, u, _one in pairs:
         if ra == rb or ra not in big or rb not in big:
             continue
