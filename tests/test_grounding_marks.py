@@ -12,7 +12,7 @@ import numpy as np
 import pytest
 from fake_openai_server import FakeChatServer, clear_proxy_env
 from PIL import Image
-from test_segmentation import MUG, SCENE, K, render
+from test_segmentation import GREEN_HANDLE_MUG, MUG, SCENE, K, render
 
 from affordgrasp import registry
 from affordgrasp.errors import ConfigError, GroundingError, InputError
@@ -152,6 +152,24 @@ def test_oracle_picker_chooses_by_ground_truth_and_says_so():
     with pytest.raises(GroundingError, match="not in view"):
         registry.create("grounder", "marks", picker="oracle").ground(
             obs, Affordance("cut", "knife", "handle", ""), ctx)
+
+
+def test_an_attached_handle_is_shown_taken_as_the_part_and_joins_the_object(frame):
+    # a handle of another colour is its own instance, attached to the body: the part tiles show it,
+    # the VLM may take it, and the grounding's object mask then holds body and handle
+    rgb, depth, T, inst, part = render(GREEN_HANDLE_MUG)
+    obs = Observation(rgb, depth, K, T)
+    seg = segment_tabletop(rgb, depth, K, T)
+    body = max(seg.ids, key=lambda i: iou(seg.mask(i), (inst == 1) & (part == 1)))
+    props = seg.parts[body]
+    k = 1 + next(n for n, p in enumerate(props) if p.kind == "attached")
+    with FakeChatServer([("content", reply(body)), ("content", reply(k))]) as server:
+        g = grounder(server).ground(obs, AFF)
+        tiles = _image(server.requests[1])
+    handle = (inst == 1) & (part == 2)
+    assert iou(g.part_mask, handle) > 0.7 and "attached" in g.part_label
+    assert iou(g.object_mask, inst == 1) > 0.8 and g.object_mask.sum() > seg.mask(body).sum()
+    assert tiles.shape[0] >= 224 and g.info["marks"]["part_marks"][k - 1]["kind"] == "attached"
 
 
 def test_options_and_examples(tmp_path):

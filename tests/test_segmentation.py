@@ -257,9 +257,13 @@ def test_segment_cli(tmp_path):
     assert lab.dtype == np.uint16 and lab.shape == (H, W)
     ids = [int(i) for i in np.unique(lab) if i]
     assert len(ids) == 4
+    doc = json.loads((out / "segments.json").read_text())
     for i in ids:
         p = np.asarray(Image.open(out / "parts" / f"{i}.png"))
-        assert p.dtype == np.uint16 and not ((p > 0) & (lab != i)).any() and ((p & 1) > 0).sum() == (lab == i).sum()
+        kinds = [q["kind"] for q in next(d for d in doc["instances"] if d["id"] == i)["parts"]]
+        own = sum(1 << k for k, kind in enumerate(kinds) if kind != "attached")
+        assert p.dtype == np.uint16 and not (((p & own) > 0) & (lab != i)).any()
+        assert ((p & 1) > 0).sum() == (lab == i).sum()
     doc = json.loads((out / "segments.json").read_text())
     assert [d["id"] for d in doc["instances"]] == ids and doc["support"] == "plane_fit"
     assert (out / "overlay.png").exists()

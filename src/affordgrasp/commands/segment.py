@@ -56,7 +56,9 @@ def run(args) -> int:
            "timings_ms": {k: round(v, 2) for k, v in seg.timings_ms.items()},
            "encoding": {"instances.png": "uint16 instance id per pixel, 0 = none",
                         "parts/<id>.png": "uint16, bit k set where part proposal k + 1 of the instance holds the "
-                                          "pixel (proposal 1 = the whole instance)"}}
+                                          "pixel (proposal 1 = the whole instance; proposals of kind 'attached' "
+                                          "are neighbour instances, listed under 'attached', that may be a "
+                                          "part of this one and lie outside it)"}}
     if seg.support is not None:
         doc["plane"] = {"normal_camera": [round(float(v), 6) for v in seg.support.normal_cam],
                         "offset_m": round(float(seg.support.offset_m), 6),
