@@ -150,14 +150,22 @@ def _slabs(t: np.ndarray, breaks: list[float]) -> list[np.ndarray]:
     return out
 
 
-def _open_disc(mask: np.ndarray, r: float) -> np.ndarray:
+def _open_disc(mask: np.ndarray, r: float, inside: np.ndarray | None = None) -> np.ndarray:
     """Morphological opening of a bool image by a Euclidean disc of radius ``r`` (pixels), by two
     distance transforms (as fast for any radius): erosion = farther than r from the outside, then
-    dilation = within r of what is left."""
-    inner = ndi.distance_transform_edt(np.pad(mask, 1))[1:-1, 1:-1] > r
+    dilation = within r of what is left. ``inside``: the mask's distance to its outside, when it is
+    known already (:func:`_inside_distance`; one for every radius)."""
+    if inside is None:
+        inside = _inside_distance(mask)
+    inner = inside > r
     if not inner.any():
         return inner
     return ndi.distance_transform_edt(~inner) <= r
+
+
+def _inside_distance(mask: np.ndarray) -> np.ndarray:
+    """Distance of every pixel of ``mask`` to the nearest pixel outside it (the image's border is outside)."""
+    return ndi.distance_transform_edt(np.pad(mask, 1))[1:-1, 1:-1]
 
 
 def propose_parts(mask: np.ndarray, depth_m: np.ndarray, intrinsics: CameraIntrinsics,
@@ -242,11 +250,12 @@ def propose_parts(mask: np.ndarray, depth_m: np.ndarray, intrinsics: CameraIntri
     occ = np.zeros((n1, n2), bool)
     occ[i1, i2] = True
     occ = ndi.binary_fill_holes(ndi.binary_closing(occ, structure=np.ones((3, 3), bool)))
+    occ_inside = _inside_distance(occ)
     for r_m in (0.014, 0.022):
         r = int(round(r_m / cell))
         if 2 * r + 1 > min(n1, n2):
             continue
-        core = _open_disc(occ, r)
+        core = _open_disc(occ, r, occ_inside)
         if not core.any():
             continue
         rest_cells = occ & ~core
@@ -289,11 +298,12 @@ def propose_parts(mask: np.ndarray, depth_m: np.ndarray, intrinsics: CameraIntri
     # too: on the development scenes no target part was found by them alone, and they were dropped.)
     pc = np.median(np.stack([rx * z, ry * z, z], axis=1), axis=0)
     pix_m = float(pc[2]) / K.fx
+    sm_inside = _inside_distance(sm)
     for r_m in (0.010, 0.018):
         r = int(round(r_m / max(pix_m, 1e-5)))
         if r < 2 or 2 * r + 1 > min(sm.shape):
             continue
-        core = _open_disc(sm, r)
+        core = _open_disc(sm, r, sm_inside)
         if not core.any():
             continue
         lab, k = ndi.label(sm & ~core)
