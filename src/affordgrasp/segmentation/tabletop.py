@@ -254,8 +254,8 @@ def _colour_regions(atoms: np.ndarray, labels: np.ndarray, n: int, feat: np.ndar
 def _table_colour_distance(feat: np.ndarray, table: np.ndarray) -> np.ndarray:
     """Mahalanobis distance of every pixel's colour from the table pixels' colours."""
     sample = feat[table]
-    if len(sample) > 20000:
-        sample = sample[:: len(sample) // 20000 + 1]
+    if len(sample) > 5000:
+        sample = sample[:: len(sample) // 5000 + 1]
     if len(sample) < 50:
         return np.zeros(feat.shape[:2], np.float32)
     med = np.median(sample, axis=0)
@@ -551,7 +551,7 @@ def _instances(rgb: np.ndarray, z: np.ndarray, K: CameraIntrinsics, T_world_came
     h = np.where(valid, X * n[0] + Y * n[1] + z * n[2] + np.float32(plane.offset_m), np.nan).astype(np.float32)
     # the noise at each pixel's range (stereo: sigma grows with the square of the range)
     table = valid & (np.abs(h) < max(3 * plane.residual_std_m, 0.004))
-    z_ref = float(np.median(z[table])) if table.any() else float(np.median(z[valid]))
+    z_ref = float(np.median(z[table][::7])) if table.any() else float(np.median(z[valid][::7]))
     sigma0 = max(float(plane.residual_std_m), 0.0005)
     sigma_z = (sigma0 * (np.where(valid, z, z_ref) / z_ref) ** 2).astype(np.float32)
     thr = np.maximum(cfg.min_height_m, cfg.noise_k * sigma_z)
