@@ -93,6 +93,10 @@ class SegmenterConfig:
     #: to 1 or more) and they touch at its end (:func:`_join_island_pairs`)
     island_pairs: bool = True
     end_elongation: float = 2.0
+    #: an island bridges gaps of up to this many pixels (a scissors' rings apart from its blades)
+    island_gap_px: int = 4
+    #: ... between two segments that both lie flat (95th percentile of height at most this, metres)
+    island_gap_flat_m: float = 0.03
     attach_strict: float = 0.2
     max_attached: int = 3
     #: images wider than this are processed on a subsampled grid (pixels)
@@ -111,7 +115,7 @@ class SegmenterConfig:
                 raise ConfigError(f"segmenter option {name} must be in [0, 1], got {getattr(self, name)!r}")
         if not float(self.small_contact) >= 0:
             raise ConfigError(f"segmenter option small_contact must be >= 0, got {self.small_contact!r}")
-        for name in ("max_attached", "colour_fill_px", "min_parts_area_px"):
+        for name in ("max_attached", "colour_fill_px", "min_parts_area_px", "island_gap_px"):
             v = getattr(self, name)
             if not isinstance(v, (int, np.integer)) or v < 0:
                 raise ConfigError(f"segmenter option {name} must be an integer >= 0, got {v!r}")
@@ -445,19 +449,27 @@ def _elongated_end(seg: np.ndarray, at_v: float, at_u: float, elongation: float)
 
 
 def _join_island_pairs(merged: np.ndarray, roots: np.ndarray, loose: list, min_area: int, chroma: np.ndarray,
-                       same: float, elongation: float) -> np.ndarray:
-    """Roots with the segments of an island joined. An island (8-connected foreground with table
-    all round) of exactly two segments of ``min_area`` pixels or more (fragments under 15 % of the
-    largest aside) that passed the looser test of :func:`_merge_atoms` is one object, as the
-    classic tabletop pipeline's "one cluster above the plane, one object" has it, when either the
-    two have one colour (``chroma``: mean chromaticity per segment, ``same`` apart at most: a
-    glass's bowl and foot) or one of them is
-    elongated and they touch at its end (a spatula's blade and handle, a pan and its handle; two
-    boxes side by side touch along a side). In a pile, where a cluster holds several objects,
-    nothing merges here (the looser test only offers the neighbour as a part proposal). An island
-    of three or four segments of one colour is one object too (a glass cut into bowl, rim and
-    foot)."""
-    islands, _ = ndi.label(merged > 0, structure=np.ones((3, 3), bool))
+                       same: float, elongation: float, gap: int = 0, heights: np.ndarray | None = None,
+                       flat_m: float = 0.03) -> np.ndarray:
+    """Roots with the segments of an island joined, as the classic tabletop pipeline's "one
+    cluster above the plane, one object" has it, where nothing else speaks against it.
+
+    An island is 8-connected foreground with table all round (gaps of up to ``gap`` pixels
+    bridged); its major segments have ``min_area`` pixels or more and at least 15 % of its largest
+    (an edge's sliver of mixed colour neither counts nor blocks). An island of exactly two is one
+    object when they passed the looser test of :func:`_merge_atoms` or share a colour (``chroma``:
+    mean chromaticity per segment, ``same`` apart at most: a glass's bowl and foot), and either
+    have one colour or one of them is elongated and they touch at its end (a spatula's blade and
+    handle, a pan and its handle; two boxes side by side touch along a side and stay two). Across a
+    gap (no contact to test) only two segments that both lie flat (``heights`` at most ``flat_m``)
+    join, by the end test (a scissors' rings and blades). An island of three or four segments of
+    one colour is one object (a glass cut into bowl, rim and foot). In a pile, where a cluster
+    holds several objects, nothing merges here (the looser test only offers the neighbour as a
+    part proposal)."""
+    fg = merged > 0
+    grown = ndi.binary_dilation(fg, structure=np.ones((3, 3), bool), iterations=gap) if gap > 0 else fg
+    islands, _ = ndi.label(grown, structure=np.ones((3, 3), bool))
+    islands[~fg] = 0
     ids, counts = np.unique(merged[merged > 0], return_counts=True)
     big = set(int(i) for i in ids[counts >= min_area])
     members: dict[int, set[int]] = {}
@@ -475,10 +487,25 @@ def _join_island_pairs(merged: np.ndarray, roots: np.ndarray, loose: list, min_a
     pairs = [(int(roots[a]), int(roots[b]), v, u, one) for a, b, v, u, one in loose]
     # two segments of one colour that share an island though their contact is too short to be tested
     # (a glass's bowl and foot, joined by a stem a few pixels wide)
-    for segs in members.values():
+    linked = {(min(ra, rb), max(ra, rb)) for ra, rb, *_ in pairs}
+    for k, segs in members.items():
         if len(segs) == 2:
             ra, rb = sorted(segs)
             pairs.append((ra, rb, 0.0, 0.0, True))
+            if (ra, rb) not in linked:
+                # no contact was tested (a gap of a few pixels: a scissors' rings and blades): where
+                # they come closest stands for the contact of the end test
+                sl = where[k - 1]
+                sub = merged[sl]
+                d, (iv, iu) = ndi.distance_transform_edt(sub != ra, return_indices=True)
+                vb, ub = np.nonzero(sub == rb)
+                j = int(np.argmin(d[vb, ub]))
+                low = all(float(np.nanpercentile(np.where(sub == r, heights[sl], np.nan), 95)) <= flat_m
+                          for r in (ra, rb)) if heights is not None else True
+                if d[vb[j], ub[j]] > 1.5 and low:  # apart (segments that touch had their contact tested)
+                    va, ua = iv[vb[j], ub[j]], iu[vb[j], ub[j]]
+                    pairs.append((ra, rb, sl[0].start + 0.5 * (vb[j] + va), sl[1].start + 0.5 * (ub[j] + ua),
+                                  False))
     done: set[int] = set()
     # an island of up to four segments of one colour is one object (a glass cut into bowl, rim and foot)
     for k, segs in members.items():
@@ -631,7 +658,7 @@ def _instances(rgb: np.ndarray, z: np.ndarray, K: CameraIntrinsics, T_world_came
     if cfg.island_pairs:
         chroma = _atom_chroma(merged, int(merged.max()), feat)
         roots = _join_island_pairs(merged, roots, loose, min_area, chroma, 0.5 * cfg.chroma_edge,
-                                   cfg.end_elongation)
+                                   cfg.end_elongation, int(round(cfg.island_gap_px * scale)), h, cfg.island_gap_flat_m)
         merged = roots[atoms]
     # holes inside an instance (no depth, table-like colour: a reflection) stay out; drop specks
     ids, counts = np.unique(merged[merged > 0], return_counts=True)
