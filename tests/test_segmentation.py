@@ -198,6 +198,18 @@ def test_an_isolated_pan_and_its_handle_are_one_object():
     assert len(apart.ids) == 2 and apart.attached == {1: [2], 2: [1]}
 
 
+@pytest.mark.parametrize("height_m, one", [(0.008, True), (0.05, False)], ids=["flat", "tall"])
+def test_two_flat_pieces_a_few_pixels_apart_are_one_object(height_m, one):
+    # rings and blades 6 mm apart (a gap of a few pixels): flat on the table, the blade pointing at
+    # the rings, they are one object; two tall blocks that far apart stay two
+    objs = [("box", (-0.03, -0.03, 0.0), (0.01, 0.01, height_m), (30, 140, 40), (1, 1)),
+            ("box", (0.016, -0.006, 0.0), (0.11, 0.006, height_m), (190, 190, 205), (1, 2))]
+    rgb, depth, T, inst, _ = render(objs)
+    seg = segment_tabletop(rgb, depth, K, T)
+    assert len(seg.ids) == (1 if one else 2)
+    assert len(segment_tabletop(rgb, depth, K, T, SegmenterConfig(island_gap_px=0)).ids) == 2
+
+
 def test_the_waist_of_a_profile_is_the_stem():
     from affordgrasp.segmentation.parts import _waist
 
