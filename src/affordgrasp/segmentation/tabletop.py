@@ -412,9 +412,11 @@ def _merge_atoms(atoms: np.ndarray, n: int, z: np.ndarray, valid: np.ndarray, rg
         # a small atom (a scissors' ring, a thin handle's end) touches along a short contact only
         small = float(np.sqrt(min(cnt[a], cnt[b])))
         min_contact = min(base_contact, max(2.0, cfg.small_contact * small))
-        if na < min_contact:
-            continue
         same_colour = float(np.abs(chroma[a] - chroma[b]).sum()) < 0.5 * cfg.chroma_edge
+        if na < min_contact:
+            if same_colour:  # one colour, a contact too short to test (a glass's thin stem): attached
+                loose.append((a, b, float(cv_), float(cu_), True))
+            continue
         if same_colour:
             # one colour on both sides of a cut: one object (a rim, a handle cut off by its ramp)
             merge = (nk >= min_contact and nc >= 0.5 * nk) or nk < 0.2 * na
@@ -740,6 +742,12 @@ def segment_tabletop(rgb: np.ndarray, depth_m: np.ndarray, intrinsics: CameraInt
                 sl = boxes[j - 1]
                 extra.append(PartProposal((labels_s[sl] == j).copy(), (sl[0].start, sl[0].stop, sl[1].start,
                                           sl[1].stop), labels_s.shape, "attached", f"instance {j}"))
+            # the waist of the instance with its neighbours of its colour (a glass's stem, which
+            # lies in its foot when the foot came out apart)
+            kin = [j for j in js if float(np.abs(inst_chroma[i] - inst_chroma[j]).sum()) < 0.5 * cfg.chroma_edge]
+            if kin:
+                union = np.isin(labels_s, [i] + kin)
+                extra += [p for p in propose_parts(union, zs_s, K_s, T_sc, max_proposals) if p.kind == "waist"]
             for group in _attached_groups(i, attached, inst_chroma, 0.5 * cfg.chroma_edge)[: cfg.max_attached]:
                 m = np.isin(labels_s, group)
                 vs, us = np.nonzero(m)
