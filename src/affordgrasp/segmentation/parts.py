@@ -171,7 +171,7 @@ def _inside_distance(mask: np.ndarray) -> np.ndarray:
 def propose_parts(mask: np.ndarray, depth_m: np.ndarray, intrinsics: CameraIntrinsics,
                   T_support_camera: np.ndarray, max_proposals: int = 12,
                   box: tuple[slice, slice] | None = None,
-                  regions: np.ndarray | None = None) -> list[PartProposal]:
+                  regions: np.ndarray | None = None, waist_only: bool = False) -> list[PartProposal]:
     """Part proposals inside one instance's (H, W) bool mask, from its 3D geometry alone.
 
     depth_m: (H, W) depth (0 = none; pixels without depth are placed on their ray at the
@@ -192,7 +192,8 @@ def propose_parts(mask: np.ndarray, depth_m: np.ndarray, intrinsics: CameraIntri
     * in the image: the silhouette's thin protrusions (openings of 10 / 18 mm), for parts whose depth
       the sensor lost (a glass's stem, a dark handle).
 
-    The kinds are interleaved (one of each in turn) before the budget is applied.
+    The kinds are interleaved (one of each in turn) before the budget is applied. ``waist_only``:
+    the whole and the waist only.
 
     Returns the whole instance first, then the proposals that differ from all kept ones
     (IoU < 0.85), at most ``max_proposals``."""
@@ -239,47 +240,48 @@ def propose_parts(mask: np.ndarray, depth_m: np.ndarray, intrinsics: CameraIntri
         if len(ids) > 1:
             for j in ids[np.argsort(-counts, kind="stable")][:4]:
                 cands.append((reg == j, "colour", "region"))
-    # top-view footprint: protrusions off the thick core
-    cell = 0.004
-    p1_1, p1_99 = np.percentile(t1, [1, 99])
-    lo1, lo2 = p1_1 - 2 * cell, np.percentile(t2, 1) - 2 * cell
-    i1 = np.clip(((t1 - lo1) / cell).astype(int), 0, None)
-    i2 = np.clip(((t2 - lo2) / cell).astype(int), 0, None)
-    n1, n2 = min(int(i1.max()) + 3, 200), min(int(i2.max()) + 3, 200)
-    i1, i2 = np.minimum(i1, n1 - 1), np.minimum(i2, n2 - 1)
-    occ = np.zeros((n1, n2), bool)
-    occ[i1, i2] = True
-    occ = ndi.binary_fill_holes(ndi.binary_closing(occ, structure=np.ones((3, 3), bool)))
-    occ_inside = _inside_distance(occ)
-    for r_m in (0.014, 0.022):
-        r = int(round(r_m / cell))
-        if 2 * r + 1 > min(n1, n2):
-            continue
-        core = _open_disc(occ, r, occ_inside)
-        if not core.any():
-            continue
-        rest_cells = occ & ~core
-        lab, k = ndi.label(rest_cells)
-        if not k:
-            continue
-        px_lab = lab[i1, i2]
-        sizes = np.bincount(px_lab, minlength=k + 1)[1:]
-        big = [j + 1 for j in np.argsort(-sizes) if sizes[j] >= max(8, 0.03 * n_px)][:3]
-        if not big:
-            continue
-        tag = f"r={r_m * 1000:.0f}mm"
-        cands.append((core[i1, i2], "core", tag))
-        for j in big:
-            cands.append((px_lab == j, "protrusion", tag))
-        if len(big) > 1:
-            cands.append((np.isin(px_lab, big), "protrusion", tag))
-    # slabs along the long axis: breaks of the width (spread across) and of the thickness (height)
-    ext1 = float(p1_99 - p1_1)
-    nb = int(np.clip(ext1 / 0.005, 8, 48))
-    br = _profile_breaks(t1, np.abs(t2), nb, 3, "p90")
-    br += [b for b in _profile_breaks(t1, hgt, nb, 2, "p90") if all(abs(b - q) > 0.08 * ext1 for q in br)]
-    for sel in _slabs(t1, br):
-        cands.append((sel, "slab", "long"))
+    if not waist_only:
+        # top-view footprint: protrusions off the thick core
+        cell = 0.004
+        p1_1, p1_99 = np.percentile(t1, [1, 99])
+        lo1, lo2 = p1_1 - 2 * cell, np.percentile(t2, 1) - 2 * cell
+        i1 = np.clip(((t1 - lo1) / cell).astype(int), 0, None)
+        i2 = np.clip(((t2 - lo2) / cell).astype(int), 0, None)
+        n1, n2 = min(int(i1.max()) + 3, 200), min(int(i2.max()) + 3, 200)
+        i1, i2 = np.minimum(i1, n1 - 1), np.minimum(i2, n2 - 1)
+        occ = np.zeros((n1, n2), bool)
+        occ[i1, i2] = True
+        occ = ndi.binary_fill_holes(ndi.binary_closing(occ, structure=np.ones((3, 3), bool)))
+        occ_inside = _inside_distance(occ)
+        for r_m in (0.014, 0.022):
+            r = int(round(r_m / cell))
+            if 2 * r + 1 > min(n1, n2):
+                continue
+            core = _open_disc(occ, r, occ_inside)
+            if not core.any():
+                continue
+            rest_cells = occ & ~core
+            lab, k = ndi.label(rest_cells)
+            if not k:
+                continue
+            px_lab = lab[i1, i2]
+            sizes = np.bincount(px_lab, minlength=k + 1)[1:]
+            big = [j + 1 for j in np.argsort(-sizes) if sizes[j] >= max(8, 0.03 * n_px)][:3]
+            if not big:
+                continue
+            tag = f"r={r_m * 1000:.0f}mm"
+            cands.append((core[i1, i2], "core", tag))
+            for j in big:
+                cands.append((px_lab == j, "protrusion", tag))
+            if len(big) > 1:
+                cands.append((np.isin(px_lab, big), "protrusion", tag))
+        # slabs along the long axis: breaks of the width (spread across) and of the thickness (height)
+        ext1 = float(p1_99 - p1_1)
+        nb = int(np.clip(ext1 / 0.005, 8, 48))
+        br = _profile_breaks(t1, np.abs(t2), nb, 3, "p90")
+        br += [b for b in _profile_breaks(t1, hgt, nb, 2, "p90") if all(abs(b - q) > 0.08 * ext1 for q in br)]
+        for sel in _slabs(t1, br):
+            cands.append((sel, "slab", "long"))
     # slabs along the height: breaks of the width (spread across the view) with height
     ext_h = float(np.percentile(hgt, 99))
     if ext_h > 0.03:
@@ -287,32 +289,33 @@ def propose_parts(mask: np.ndarray, depth_m: np.ndarray, intrinsics: CameraIntri
         view = T[:2, 2]  # the optical axis in the table's frame, horizontal part
         across = np.array([-view[1], view[0]]) / max(float(np.linalg.norm(view)), 1e-9)
         wide = (xy - c) @ across  # the horizontal axis across the view: seen at its full width
-        brh = _profile_breaks(hgt, wide, nbh, 3, "spread")
+        brh = [] if waist_only else _profile_breaks(hgt, wide, nbh, 3, "spread")
         for sel in _slabs(hgt, brh):
             cands.append((sel, "slab", "up"))
         waist = _waist(hgt, wide, nbh)
         if waist is not None:
             cands.append((waist, "waist", "up"))
-    # in the image: the thin protrusions of the silhouette (a handle, a stem whose depth the sensor
-    # lost). (Slabs between the breaks of the silhouette's width along the image's "up" were tried
-    # too: on the development scenes no target part was found by them alone, and they were dropped.)
-    pc = np.median(np.stack([rx * z, ry * z, z], axis=1), axis=0)
-    pix_m = float(pc[2]) / K.fx
-    sm_inside = _inside_distance(sm)
-    for r_m in (0.010, 0.018):
-        r = int(round(r_m / max(pix_m, 1e-5)))
-        if r < 2 or 2 * r + 1 > min(sm.shape):
-            continue
-        core = _open_disc(sm, r, sm_inside)
-        if not core.any():
-            continue
-        lab, k = ndi.label(sm & ~core)
-        if not k:
-            continue
-        px_lab = lab[lv, lu]
-        sizes = np.bincount(px_lab, minlength=k + 1)[1:]
-        for j in [j + 1 for j in np.argsort(-sizes) if sizes[j] >= max(8, 0.03 * n_px)][:2]:
-            cands.append((px_lab == j, "protrusion", f"image r={r_m * 1000:.0f}mm"))
+    if not waist_only:
+        # in the image: the thin protrusions of the silhouette (a handle, a stem whose depth the sensor
+        # lost). (Slabs between the breaks of the silhouette's width along the image's "up" were tried
+        # too: on the development scenes no target part was found by them alone, and they were dropped.)
+        pc = np.median(np.stack([rx * z, ry * z, z], axis=1), axis=0)
+        pix_m = float(pc[2]) / K.fx
+        sm_inside = _inside_distance(sm)
+        for r_m in (0.010, 0.018):
+            r = int(round(r_m / max(pix_m, 1e-5)))
+            if r < 2 or 2 * r + 1 > min(sm.shape):
+                continue
+            core = _open_disc(sm, r, sm_inside)
+            if not core.any():
+                continue
+            lab, k = ndi.label(sm & ~core)
+            if not k:
+                continue
+            px_lab = lab[lv, lu]
+            sizes = np.bincount(px_lab, minlength=k + 1)[1:]
+            for j in [j + 1 for j in np.argsort(-sizes) if sizes[j] >= max(8, 0.03 * n_px)][:2]:
+                cands.append((px_lab == j, "protrusion", f"image r={r_m * 1000:.0f}mm"))
     # one of each kind in turn (colour regions, top-view protrusions, long-axis slabs, height slabs,
     # image protrusions), so that a short budget still holds every kind
     groups: dict[str, list] = {}

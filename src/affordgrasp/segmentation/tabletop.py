@@ -218,9 +218,11 @@ def _colour_features(rgb: np.ndarray) -> np.ndarray:
 
 def _atom_chroma(atoms: np.ndarray, n: int, feat: np.ndarray) -> np.ndarray:
     """(n + 1, 2) mean chromaticity of every atom (row 0 unused)."""
-    idx = atoms.ravel()
+    flat = atoms.ravel()
+    at = np.flatnonzero(flat)
+    idx = flat[at]
     cnt = np.maximum(np.bincount(idx, minlength=n + 1), 1).astype(np.float64)
-    return np.stack([np.bincount(idx, weights=feat[..., c].ravel().astype(np.float64), minlength=n + 1) / cnt
+    return np.stack([np.bincount(idx, weights=feat[..., c].ravel()[at].astype(np.float64), minlength=n + 1) / cnt
                      for c in range(2)], axis=1).astype(np.float32)
 
 
@@ -611,10 +613,10 @@ def _instances(rgb: np.ndarray, z: np.ndarray, K: CameraIntrinsics, T_world_came
     far_above = hi * n_r + np.float32(plane.offset_m) > thr  # the far side is an object, not the table
     mixed = vm & (slope > cfg.step_slope) & ((hi - lo) > cfg.jump_m) & far_above
     # cuts: chromaticity edges between two non-table colours (shading changes intensity, not these)
-    ch = feat[..., :2]
+    cr, cg = np.ascontiguousarray(feat[..., 0]), np.ascontiguousarray(feat[..., 1])
     dc = np.zeros((H, W), np.float32)
-    dc[:, :-1] = np.abs(ch[:, 1:] - ch[:, :-1]).sum(axis=2)
-    dc[:-1] = np.maximum(dc[:-1], np.abs(ch[1:] - ch[:-1]).sum(axis=2))
+    dc[:, :-1] = np.abs(cr[:, 1:] - cr[:, :-1]) + np.abs(cg[:, 1:] - cg[:, :-1])
+    dc[:-1] = np.maximum(dc[:-1], np.abs(cr[1:] - cr[:-1]) + np.abs(cg[1:] - cg[:-1]))
     cedge = (dc > cfg.chroma_edge) & colourful
     cuts = mixed | cedge
     core = fg & ~cuts
@@ -747,7 +749,8 @@ def segment_tabletop(rgb: np.ndarray, depth_m: np.ndarray, intrinsics: CameraInt
             kin = [j for j in js if float(np.abs(inst_chroma[i] - inst_chroma[j]).sum()) < 0.5 * cfg.chroma_edge]
             if kin:
                 union = np.isin(labels_s, [i] + kin)
-                extra += [p for p in propose_parts(union, zs_s, K_s, T_sc, max_proposals) if p.kind == "waist"]
+                extra += [p for p in propose_parts(union, zs_s, K_s, T_sc, max_proposals, waist_only=True)
+                          if p.kind == "waist"]
             for group in _attached_groups(i, attached, inst_chroma, 0.5 * cfg.chroma_edge)[: cfg.max_attached]:
                 m = np.isin(labels_s, group)
                 vs, us = np.nonzero(m)
