@@ -43,7 +43,7 @@ def test_real_frame_objects_found_and_part_ceiling():
     assert r["labelled"] == 10
     assert r["support"] == "plane_fit"  # no camera pose: the table was found by RANSAC
     assert r["found"] >= 6, r["objects"]
-    assert r["part_found"] >= 3, r["part_ceiling_iou"]
+    assert r["part_found"] >= 4, r["part_ceiling_iou"]
     # no instance is the table itself: instances cover well under half of the image
     assert (seg.instances > 0).mean() < 0.5
     assert seg.instances.shape == (720, 1280) and seg.instances.dtype == np.uint16
