@@ -175,6 +175,7 @@ def part_tiles(rgb: np.ndarray, object_mask: np.ndarray, proposals: Sequence[np.
     """A grid of numbered tiles: the object's crop (its box grown by a quarter, at least 16 px),
     tile k with proposal k tinted and everything outside the object darkened."""
     from PIL import Image, ImageDraw, ImageFont
+    from scipy import ndimage
 
     from ..segmentation.draw import PALETTE
 
@@ -199,6 +200,13 @@ def part_tiles(rgb: np.ndarray, object_mask: np.ndarray, proposals: Sequence[np.
         col = np.array(PALETTE[k % len(PALETTE)], np.float32)
         t[pm] = 0.45 * t[pm] + 0.55 * col
         tile = Image.fromarray(t.clip(0, 255).astype(np.uint8)).resize(size, Image.NEAREST)
+        # the proposal's outline in white, two pixels wide at tile scale: a tint on a part of the same
+        # hue (a green handle tinted green) would not show
+        big = np.asarray(Image.fromarray(pm.astype(np.uint8) * 255).resize(size, Image.NEAREST)) > 0
+        edge = big & ~ndimage.binary_erosion(big, iterations=2, border_value=0)
+        arr = np.asarray(tile).copy()
+        arr[edge] = 255
+        tile = Image.fromarray(arr)
         x, y = (k % cols) * tile_px, (k // cols) * tile_px
         sheet.paste(tile, (x, y))
         d = ImageDraw.Draw(sheet)
