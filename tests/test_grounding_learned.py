@@ -312,3 +312,19 @@ def _render_obs(setting, category, seed):
 
     with make_scene(setting, category, seed) as scene:
         return scene.render().observation
+
+
+def test_grounding_carries_the_asked_parts_per_pixel_confidence():
+    """``part_confidence``: the renormalised probability of the asked part per frame pixel, high on
+    the part, low on the object's other parts, 0 off the object."""
+    lab, depth = _cup_scene()
+    res = _grounder(lab).ground(_obs(depth=depth), Affordance("drink", "cup", "handle", "grasp"))
+    conf = res.part_confidence
+    assert conf is not None and conf.shape == res.part_mask.shape and conf.dtype == np.float32
+    assert 0.0 <= conf.min() and conf.max() <= 1.0
+    # the handle's silhouette against the background stays sure; only its seam with the body is not
+    assert np.median(conf[res.part_mask]) > 0.99 and conf[res.part_mask].mean() > 0.9
+    assert conf[res.part_mask].min() >= 0.4
+    body = res.object_mask & ~res.part_mask
+    assert body.any() and conf[body].mean() < 0.05
+    assert (conf[~res.object_mask] == 0).all()

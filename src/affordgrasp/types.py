@@ -296,7 +296,10 @@ class Grounding:
     """Where the object and its part are in the image.
 
     object_box_xyxy: (4,) pixel box [x0, y0, x1, y1] (float). object_mask and
-    part_mask: (H, W) bool. scores: named confidences in [0, 1].
+    part_mask: (H, W) bool. scores: named confidences in [0, 1]. part_confidence: optional (H, W)
+    float map in [0, 1], the grounder's per-pixel probability that a pixel of the object is the
+    asked part rather than another part of it (None: the grounder has no such map, e.g. the
+    ``oracle`` and ``mask`` grounders, whose masks are taken as exact).
     """
 
     object_box_xyxy: np.ndarray
@@ -307,6 +310,8 @@ class Grounding:
     part_label: str = ""
     #: JSON-able details a grounder keeps for the plan's record (e.g. the marks shown and every reply)
     info: dict[str, Any] = field(default_factory=dict)
+    #: per-pixel confidence of the asked part (see above); not written to the plan's record
+    part_confidence: np.ndarray | None = field(default=None, repr=False, compare=False)
 
     @staticmethod
     def box_from_mask(mask: np.ndarray) -> np.ndarray:

@@ -21,7 +21,10 @@ part probabilities, renormalised), and the asked part is kept (sought over the w
 when the region holds none of it). Masks are upsampled to the frame's resolution
 (bilinear on the working-grid masks, threshold one half). Scores: ``object`` is the mean category
 probability over the object's pixels, ``part`` the mean renormalised part probability over the
-part's pixels (0 when the part is not seen), plus ``object_pixels`` / ``part_pixels``.
+part's pixels (0 when the part is not seen), plus ``object_pixels`` / ``part_pixels``. The
+grounding's ``part_confidence`` is the renormalised probability of the asked part per pixel at the
+frame's resolution (the part probabilities upsampled, then renormalised; 0 off the object): the
+``ours`` selector keeps the fingers on its confident pixels.
 
 :meth:`LearnedGrounder.perceive` lists the objects found (category, pixels, confidence): the
 benchmark gives these labels to the reasoner instead of the simulator's (``candidates_source``
@@ -581,6 +584,12 @@ class LearnedGrounder:
         object_mask = _upsample_mask(region, shape, self.downsample)
         # the part decided at full resolution from the upsampled part probabilities (thin parts keep their width)
         part_mask = object_mask & (np.argmax(_upsample(pp, shape, self.downsample), axis=-1) == j)
+        # the per-pixel confidence of the asked part: the category's part probabilities upsampled and
+        # then renormalised (a background pixel, whose renormalised part probabilities mean nothing,
+        # adds almost nothing to either sum), on the object only
+        joint = _upsample(probs[..., idx], shape, self.downsample)
+        part_confidence = joint[..., j] / np.maximum(joint.sum(-1), 1e-8)
+        part_confidence = np.where(object_mask, np.clip(part_confidence, 0.0, 1.0), 0.0).astype(np.float32)
         part_score = float(pp[..., j][part_w].mean()) if part_w.any() else 0.0
         confidence = float(want_p[region].mean())  # the asked category's probability
         return Grounding(
@@ -592,6 +601,7 @@ class LearnedGrounder:
             object_label=f"{want} (learned{', seen mostly as ' + obj.category if secondary else ''}, "
                          f"confidence {confidence:.2f})",
             part_label=f"{by_norm[want_part]} (learned{'' if part_mask.any() else ': not seen'})",
+            part_confidence=part_confidence,
         )
 
 
