@@ -178,3 +178,103 @@ def test_deferred_reachability_chooses_what_the_eager_filter_would(blocked):
         eager = _eager_then_select(sel, g, reach, gr, obs, part_pts)
         assert np.allclose(lazy.poses[0], eager.poses[0]), (sel.name, blocked)
         assert reach(lazy.poses[0])
+
+
+# --- ours with a grounder's per-pixel part confidence (1 px = 1 mm at 0.5 m) -----------------------
+FINE = CameraIntrinsics(120, 60, 500.0, 500.0, 60.0, 30.0)
+
+
+def _fine_point(u, v, z=0.5):
+    return np.array([(u - FINE.cx) * z / FINE.fx, (v - FINE.cy) * z / FINE.fy, z])
+
+
+def _bleeding_part(core_conf=0.95, bleed_conf=0.55, core_end=50):
+    """A 100 mm bar mask (columns 10..110): its confident core (columns 10..``core_end``) and the
+    rest of the mask bleeding past the part's boundary with low confidence."""
+    depth = np.full((60, 120), 0.5, np.float32)
+    part = np.zeros((60, 120), bool)
+    part[20:40, 10:110] = True
+    conf = np.zeros((60, 120), np.float32)
+    conf[20:40, 10:core_end] = core_conf
+    conf[20:40, core_end:110] = bleed_conf
+    obs = Observation(np.zeros((60, 120, 3), np.uint8), depth, FINE)
+    return obs, part, conf
+
+
+def _bleed_grasps():
+    # A on the bleed (column 80; 20 mm from the whole mask's centroid), score 0.9: the old choice;
+    # B on the core (column 30; 30 mm from it, at the confident pixels' centroid), score 0.5
+    return _grasps([_fine_point(80, 30), _fine_point(30, 30)], [0.9, 0.5])
+
+
+def _ours_first(grounding, obs, **options):
+    ctx = GraspContext(np.zeros((0, 3)), np.zeros((0, 3)))
+    out = PartContactSelector(**options).select(_bleed_grasps(), grounding, obs, ctx)
+    return out.centers[0], out.info
+
+
+def test_ours_keeps_the_fingers_on_the_confident_part_pixels():
+    obs, part, conf = _bleeding_part()
+    a, b = _fine_point(80, 30), _fine_point(30, 30)
+    box = Grounding.box_from_mask(part)
+    # without a map (oracle, mask grounders): the whole mask counts, the grasp on the bleed wins
+    first, info = _ours_first(Grounding(box, part, part), obs)
+    assert np.allclose(first, a) and "confident_part_points" not in info
+    # with the map: the bleed's contacts are off the confident points, the core's grasp goes first
+    first, info = _ours_first(Grounding(box, part, part, part_confidence=conf), obs)
+    assert np.allclose(first, b) and info["confident_part_points"] == 20 * 40
+    # the option at 0 ignores the map; a threshold above the core's confidence leaves too few points
+    assert np.allclose(_ours_first(Grounding(box, part, part, part_confidence=conf), obs,
+                                   confident_min_prob=0.0)[0], a)
+    assert np.allclose(_ours_first(Grounding(box, part, part, part_confidence=conf), obs,
+                                   confident_min_prob=0.99)[0], a)
+
+
+def test_ours_confident_points_fall_back_to_the_whole_part_when_few_are_sure():
+    obs, part, conf = _bleeding_part()
+    sel = PartContactSelector()
+    box = Grounding.box_from_mask(part)
+    n = int(part.sum())
+    assert sel.confident_points(Grounding(box, part, part), obs, n) is None
+    pts = sel.confident_points(Grounding(box, part, part, part_confidence=conf), obs, n)
+    assert len(pts) == 800 and np.allclose(pts.mean(axis=0), _fine_point(29.5, 29.5), atol=1e-4)
+    # 800 of 2000 points are confident: under a 50 % share the map is not used
+    assert PartContactSelector(confident_min_share=0.5).confident_points(
+        Grounding(box, part, part, part_confidence=conf), obs, n) is None
+    with pytest.raises(InputError):
+        sel.confident_points(Grounding(box, part, part, part_confidence=conf[:, :10]), obs, n)
+    for bad in ({"confident_min_prob": 1.5}, {"confident_min_share": -0.1}, {"confident_min_points": 0}):
+        with pytest.raises(InputError):
+            PartContactSelector(**bad)
+
+
+def test_ours_uncertain_points_as_other_parts_keep_the_pads_off_them():
+    """With ``uncertain_as_other`` the bleed's points are other parts: a grasp on the core whose
+    pad reaches into the bleed is crowded out, as a pad on another part would be."""
+    obs, part, conf = _bleeding_part(core_end=70)  # the bleed, columns 70..110, is "other" from 75 on
+    box = Grounding.box_from_mask(part)
+    gr = Grounding(box, part, part, part_confidence=conf)
+    obj_pts = obs.points_cam(part)
+    sel = PartContactSelector(uncertain_as_other=True)
+    # closing along x: contacts 10 mm either side, 20 mm thick pads; the grasp at column 50 has its
+    # contacts at columns 40 and 60 (confident) and a pad sweeping to column 80; at column 30, to 60
+    near_edge, core = _fine_point(50, 30), _fine_point(30, 30)
+    g = _grasps([near_edge, core], [0.9, 0.5])
+    conf_pts = sel.confident_points(gr, obs, len(obj_pts))
+    on_part, _ = sel._score(g, obj_pts, obj_pts, conf_pts)
+    assert not on_part[0] and on_part[1]
+    on_part_plain, _ = PartContactSelector()._score(g, obj_pts, obj_pts, conf_pts)
+    assert on_part_plain.all()
+
+
+def test_ours_relative_confidence_keeps_a_thin_parts_surest_pixels():
+    """A part the network is never sure of (a stem: 0.55 at best, 0.3 at its seams): no pixel passes
+    an absolute 0.75, so the whole mask counts; ``confident_rel`` 0.8 keeps the surest pixels."""
+    obs, part, conf = _bleeding_part(core_conf=0.55, bleed_conf=0.3)
+    box = Grounding.box_from_mask(part)
+    gr = Grounding(box, part, part, part_confidence=conf)
+    assert np.allclose(_ours_first(gr, obs)[0], _fine_point(80, 30))
+    first, info = _ours_first(gr, obs, confident_min_prob=0.0, confident_rel=0.8)
+    assert np.allclose(first, _fine_point(30, 30)) and info["confident_part_points"] == 800
+    with pytest.raises(InputError):
+        PartContactSelector(confident_rel=2.0)

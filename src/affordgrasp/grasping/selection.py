@@ -227,6 +227,34 @@ class PartContactSelectorConfig:
     pad_inset_m: float = 0.004
     #: the swept pad volume is this much wider than the finger across (metres)
     pad_margin_m: float = 0.004
+    #: with a grounding that carries a per-pixel ``part_confidence`` map (the ``learned`` grounder;
+    #: the ``oracle`` and ``mask`` grounders have none and are ranked as without this option), the
+    #: part's points whose pixel has at least this confidence (0..1) are its confident points: the
+    #: finger contacts must lie on them (``contact_tol_m``) and the part centroid is theirs, so that a
+    #: part mask bleeding across the part's boundary does not pull the fingers onto the next part;
+    #: 0 and ``confident_rel`` 0 = ignore the map
+    confident_min_prob: float = 0.75
+    #: ... and at least this share (0..1) of the most confident part pixel's confidence (a thin part the
+    #: network is never sure of, a wine glass's stem, keeps its surest pixels, not its seams); 0 = none
+    confident_rel: float = 0.0
+    #: ... unless fewer than this share (0..1) of the part's points are confident, or fewer than
+    #: ``confident_min_points``: then every part point counts, as without a map
+    confident_min_share: float = 0.25
+    #: the least number of confident points the confident set needs (count)
+    confident_min_points: int = 10
+    #: with a confident set, the part's uncertain points also count as the object's other parts for
+    #: the finger-pad sweep and the crowding test (False: only object points off the whole part mask)
+    uncertain_as_other: bool = False
+
+    def __post_init__(self) -> None:
+        if not 0.0 <= float(self.confident_min_prob) <= 1.0:
+            raise InputError(f"ours selector: confident_min_prob must be in [0, 1], got {self.confident_min_prob}")
+        if not 0.0 <= float(self.confident_rel) <= 1.0:
+            raise InputError(f"ours selector: confident_rel must be in [0, 1], got {self.confident_rel}")
+        if not 0.0 <= float(self.confident_min_share) <= 1.0:
+            raise InputError(f"ours selector: confident_min_share must be in [0, 1], got {self.confident_min_share}")
+        if int(self.confident_min_points) < 1:
+            raise InputError(f"ours selector: confident_min_points must be >= 1, got {self.confident_min_points}")
 
 
 class PartContactSelector:
@@ -254,21 +282,52 @@ class PartContactSelector:
         self.max_reach_checks = int(cfg.max_reach_checks)
         self.pad_inset_m = float(cfg.pad_inset_m)
         self.pad_margin_m = float(cfg.pad_margin_m)
+        self.confident_min_prob = float(cfg.confident_min_prob)
+        self.confident_rel = float(cfg.confident_rel)
+        self.confident_min_share = float(cfg.confident_min_share)
+        self.confident_min_points = int(cfg.confident_min_points)
+        self.uncertain_as_other = bool(cfg.uncertain_as_other)
+
+    def confident_points(self, grounding: Grounding | None, observation: Observation | None,
+                         n_part: int) -> np.ndarray | None:
+        """(C, 3) camera-frame points of the part mask's pixels whose ``part_confidence`` is at
+        least ``confident_min_prob`` and at least ``confident_rel`` times the part's highest, or
+        None (every part point counts) when the grounding has no map, both options are 0, or too
+        few are confident (under ``confident_min_share`` of the ``n_part`` part points, or under
+        ``confident_min_points``)."""
+        conf = getattr(grounding, "part_confidence", None) if grounding is not None else None
+        if (conf is None or (self.confident_min_prob <= 0.0 and self.confident_rel <= 0.0)
+                or observation is None or grounding.part_mask is None):
+            return None
+        conf = np.nan_to_num(np.asarray(conf, dtype=float), nan=0.0)
+        mask = np.asarray(grounding.part_mask, bool)
+        if conf.shape != mask.shape:
+            raise InputError(f"ours selector: part_confidence has shape {conf.shape}, the part mask {mask.shape}")
+        on = mask & observation.valid_depth
+        if not on.any():
+            return None
+        least = max(self.confident_min_prob, self.confident_rel * float(conf[on].max()))
+        pts = observation.points_cam(on & (conf >= least))
+        if len(pts) < max(self.confident_min_points, self.confident_min_share * n_part):
+            return None
+        return pts
 
     def rank(self, grasps: Grasps, part_pts: np.ndarray, T_world_camera: np.ndarray | None,
-             object_pts: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
-        """(order, blended score) over the grasps that pass the on-part filter (all if none pass)."""
-        on_part, blended = self._score(grasps, part_pts, object_pts)
+             object_pts: np.ndarray | None = None, confident_pts: np.ndarray | None = None
+             ) -> tuple[np.ndarray, np.ndarray]:
+        """(order, blended score) over the grasps that pass the on-part filter (all if none pass).
+        ``confident_pts``: the part's confident points (:meth:`confident_points`), or None."""
+        on_part, blended = self._score(grasps, part_pts, object_pts, confident_pts)
         pool = np.flatnonzero(on_part) if on_part.any() else np.arange(len(grasps))
         order = pool[np.argsort(-blended[pool], kind="stable")]
         return order, blended
 
     def _ranked_reachable(self, grasps: Grasps, part_pts: np.ndarray, object_pts: np.ndarray | None,
-                          context: GraspContext | None) -> np.ndarray:
+                          context: GraspContext | None, confident_pts: np.ndarray | None = None) -> np.ndarray:
         """:meth:`rank` over the grasps that are reachable when the generator deferred the check:
         the on-part pool walked in order until one is reachable; when none of the on-part grasps
         is, the reachable set has none on the part and the pool is every grasp."""
-        on_part, blended = self._score(grasps, part_pts, object_pts)
+        on_part, blended = self._score(grasps, part_pts, object_pts, confident_pts)
         by_blend = np.argsort(-blended, kind="stable")
         if on_part.any():
             order, found = reachable_first(grasps, by_blend[on_part[by_blend]], context)
@@ -278,17 +337,24 @@ class PartContactSelector:
         order, _ = reachable_first(grasps, by_blend, context)
         return order
 
-    def _score(self, grasps: Grasps, part_pts: np.ndarray, object_pts: np.ndarray | None
-               ) -> tuple[np.ndarray, np.ndarray]:
-        """(on-part and pads clear (N,) bool, blended score (N,))."""
+    def _score(self, grasps: Grasps, part_pts: np.ndarray, object_pts: np.ndarray | None,
+               confident_pts: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
+        """(on-part and pads clear (N,) bool, blended score (N,)). With ``confident_pts`` the
+        contacts and the centroid are measured on those instead of on every part point."""
         tree = cKDTree(part_pts)
+        on_pts = part_pts if confident_pts is None else np.asarray(confident_pts, float)
+        on_tree = tree if confident_pts is None else cKDTree(on_pts)
         c = grasps.contacts
         known = np.all(np.isfinite(c), axis=(1, 2))
-        d_c, _ = tree.query(np.nan_to_num(c.reshape(-1, 3)), k=1)
+        d_c, _ = on_tree.query(np.nan_to_num(c.reshape(-1, 3)), k=1)
         d_c = d_c.reshape(-1, 2)
-        d_centre, _ = tree.query(grasps.centers, k=1)
+        d_centre, _ = on_tree.query(grasps.centers, k=1)
         on_part = np.where(known, np.all(d_c < self.contact_tol_m, axis=1), d_centre < 2 * self.contact_tol_m)
-        centroid = part_pts.mean(axis=0)
+        centroid = on_pts.mean(axis=0)
+        if confident_pts is not None and self.uncertain_as_other:
+            # the part's uncertain points join the object's other parts (the fingers keep off them)
+            tree = on_tree
+            object_pts = part_pts if object_pts is None else np.concatenate([np.asarray(object_pts, float), part_pts])
         d_centroid = np.maximum(np.linalg.norm(grasps.centers - centroid, axis=1), self.min_distance_m)
         blended = grasps.score / d_centroid
         pads_clear = np.ones(len(grasps), bool)
@@ -341,10 +407,11 @@ class PartContactSelector:
         T_wc = context.T_world_camera if context is not None and context.T_world_camera is not None \
             else getattr(observation, "T_world_camera", None)
         obj_pts = context.object_points_cam if context is not None else None
+        confident = self.confident_points(grounding, observation, len(pts))
         if grasps.info.get(REACH_DEFERRED) and reachability(context) is not None:
-            order = self._ranked_reachable(grasps, pts, obj_pts, context)
+            order = self._ranked_reachable(grasps, pts, obj_pts, context, confident)
         else:
-            order, _ = self.rank(grasps, pts, T_wc, obj_pts)
+            order, _ = self.rank(grasps, pts, T_wc, obj_pts, confident)
         reachable = reachability(context)
         checked = 0
         if reachable is not None and len(order):
@@ -359,4 +426,5 @@ class PartContactSelector:
             if ok_first is not None:
                 rest = [int(i) for i in order if int(i) not in bad]
                 order = np.asarray(rest + bad, dtype=int)
-        return _finish(grasps, order, self.name, reach_checks=checked, candidates=len(order))
+        extra = {} if confident is None else {"confident_part_points": len(confident)}
+        return _finish(grasps, order, self.name, reach_checks=checked, candidates=len(order), **extra)
