@@ -316,7 +316,7 @@ def _render_obs(setting, category, seed):
 
 def test_grounding_carries_the_asked_parts_per_pixel_confidence():
     """``part_confidence``: the renormalised probability of the asked part per frame pixel, high on
-    the part, low on the object's other parts, 0 off the object."""
+    the part, low on the object's other parts, off the object the nearest object pixel's."""
     lab, depth = _cup_scene()
     res = _grounder(lab).ground(_obs(depth=depth), Affordance("drink", "cup", "handle", "grasp"))
     conf = res.part_confidence
@@ -327,4 +327,10 @@ def test_grounding_carries_the_asked_parts_per_pixel_confidence():
     assert conf[res.part_mask].min() >= 0.4
     body = res.object_mask & ~res.part_mask
     assert body.any() and conf[body].mean() < 0.05
-    assert (conf[~res.object_mask] == 0).all()
+    # off the object: the nearest object pixel's value (the masks the pipeline grows stay the object's)
+    v, u = np.nonzero(res.part_mask)
+    right = u.max() + 1  # the handle's outer edge, and beyond it the background
+    rows = v[u == u.max()]
+    assert not res.object_mask[rows, right].any()
+    assert np.allclose(conf[rows, right], conf[rows, right - 1]) and conf[rows, right].min() > 0.9
+    assert conf[~res.object_mask].max() <= 1.0

@@ -278,3 +278,15 @@ def test_ours_relative_confidence_keeps_a_thin_parts_surest_pixels():
     assert np.allclose(first, _fine_point(30, 30)) and info["confident_part_points"] == 800
     with pytest.raises(InputError):
         PartContactSelector(confident_rel=2.0)
+
+
+def test_ours_a_map_sure_of_every_part_pixel_ranks_as_without_one():
+    """A one-part object (a bowl's body): the map is 1 on it, so the selector takes the whole part,
+    exactly as without a map (no second back-projection of the same points)."""
+    obs, part, _ = _bleeding_part()
+    box = Grounding.box_from_mask(part)
+    ones = np.ones(part.shape, np.float32)
+    assert PartContactSelector().confident_points(Grounding(box, part, part, part_confidence=ones), obs,
+                                                  int(part.sum())) is None
+    first, info = _ours_first(Grounding(box, part, part, part_confidence=ones), obs)
+    assert np.allclose(first, _fine_point(80, 30)) and "confident_part_points" not in info

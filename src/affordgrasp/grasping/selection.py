@@ -292,9 +292,9 @@ class PartContactSelector:
                          n_part: int) -> np.ndarray | None:
         """(C, 3) camera-frame points of the part mask's pixels whose ``part_confidence`` is at
         least ``confident_min_prob`` and at least ``confident_rel`` times the part's highest, or
-        None (every part point counts) when the grounding has no map, both options are 0, or too
-        few are confident (under ``confident_min_share`` of the ``n_part`` part points, or under
-        ``confident_min_points``)."""
+        None (every part point counts) when the grounding has no map, both options are 0, every
+        part point is confident, or too few are (under ``confident_min_share`` of the ``n_part``
+        part points, or under ``confident_min_points``)."""
         conf = getattr(grounding, "part_confidence", None) if grounding is not None else None
         if (conf is None or (self.confident_min_prob <= 0.0 and self.confident_rel <= 0.0)
                 or observation is None or grounding.part_mask is None):
@@ -307,10 +307,11 @@ class PartContactSelector:
         if not on.any():
             return None
         least = max(self.confident_min_prob, self.confident_rel * float(conf[on].max()))
-        pts = observation.points_cam(on & (conf >= least))
-        if len(pts) < max(self.confident_min_points, self.confident_min_share * n_part):
-            return None
-        return pts
+        sure = on & (conf >= least)
+        n_sure = int(sure.sum())
+        if n_sure >= int(on.sum()) or n_sure < max(self.confident_min_points, self.confident_min_share * n_part):
+            return None  # every part point is sure (as without a map), or too few are
+        return observation.points_cam(sure)
 
     def rank(self, grasps: Grasps, part_pts: np.ndarray, T_world_camera: np.ndarray | None,
              object_pts: np.ndarray | None = None, confident_pts: np.ndarray | None = None

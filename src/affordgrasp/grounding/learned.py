@@ -23,8 +23,8 @@ when the region holds none of it). Masks are upsampled to the frame's resolution
 probability over the object's pixels, ``part`` the mean renormalised part probability over the
 part's pixels (0 when the part is not seen), plus ``object_pixels`` / ``part_pixels``. The
 grounding's ``part_confidence`` is the renormalised probability of the asked part per pixel at the
-frame's resolution (the part probabilities upsampled, then renormalised; 0 off the object): the
-``ours`` selector keeps the fingers on its confident pixels.
+frame's resolution (the part probabilities upsampled, then renormalised; off the object, the
+nearest object pixel's): the ``ours`` selector keeps the fingers on its confident pixels.
 
 :meth:`LearnedGrounder.perceive` lists the objects found (category, pixels, confidence): the
 benchmark gives these labels to the reasoner instead of the simulator's (``candidates_source``
@@ -69,6 +69,9 @@ REGION_MIN_PIECE_PX = 10
 #: A connected piece of another category this large (working-grid pixels) inside an object makes that
 #: category a second guess of the object, whatever its share (a spoon joined to a box it touches).
 LABEL_PIECE_PX = 150
+#: ``Grounding.part_confidence`` off the object takes the nearest object pixel's value within this many
+#: frame pixels of the object's box (the pipeline's mask snapping grows the masks by a few pixels).
+CONFIDENCE_GROW_PX = 16
 CHECKPOINT_FORMAT = "affordgrasp-part-segmenter"
 CHECKPOINT_VERSION = 1
 #: The weights shipped in the package.
@@ -408,6 +411,28 @@ def _upsample_mask(mask: np.ndarray, shape: tuple[int, int], downsample: int) ->
     return out
 
 
+def _part_confidence(part_probs: np.ndarray, j: int, object_mask: np.ndarray, downsample: int) -> np.ndarray:
+    """(H, W) float32 confidence of part ``j`` at the frame's resolution: the category's part
+    probabilities (working grid, (h, w, parts)) upsampled and then renormalised (a background pixel,
+    whose renormalised part probabilities mean nothing, adds almost nothing to either sum); off the
+    object, within :data:`CONFIDENCE_GROW_PX` of its box, the value of the nearest object pixel (the
+    pipeline grows the masks a few pixels to the depth edges, and those pixels are the object's)."""
+    from scipy import ndimage
+
+    shape = object_mask.shape
+    joint = _upsample(part_probs, shape, downsample)
+    conf = np.clip(joint[..., j] / np.maximum(joint.sum(-1), 1e-8), 0.0, 1.0).astype(np.float32)
+    if object_mask.any() and not object_mask.all():
+        v, u = np.nonzero(object_mask)
+        g = CONFIDENCE_GROW_PX
+        r0, r1 = max(int(v.min()) - g, 0), min(int(v.max()) + g + 1, shape[0])
+        c0, c1 = max(int(u.min()) - g, 0), min(int(u.max()) + g + 1, shape[1])
+        win = object_mask[r0:r1, c0:c1]
+        _, (r, c) = ndimage.distance_transform_edt(~win, return_distances=True, return_indices=True)
+        conf[r0:r1, c0:c1] = conf[r0:r1, c0:c1][r, c]
+    return conf
+
+
 @dataclass(frozen=True)
 class LearnedGrounderConfig:
     """Options of :class:`LearnedGrounder`."""
@@ -584,12 +609,7 @@ class LearnedGrounder:
         object_mask = _upsample_mask(region, shape, self.downsample)
         # the part decided at full resolution from the upsampled part probabilities (thin parts keep their width)
         part_mask = object_mask & (np.argmax(_upsample(pp, shape, self.downsample), axis=-1) == j)
-        # the per-pixel confidence of the asked part: the category's part probabilities upsampled and
-        # then renormalised (a background pixel, whose renormalised part probabilities mean nothing,
-        # adds almost nothing to either sum), on the object only
-        joint = _upsample(probs[..., idx], shape, self.downsample)
-        part_confidence = joint[..., j] / np.maximum(joint.sum(-1), 1e-8)
-        part_confidence = np.where(object_mask, np.clip(part_confidence, 0.0, 1.0), 0.0).astype(np.float32)
+        part_confidence = _part_confidence(probs[..., idx], j, object_mask, self.downsample)
         part_score = float(pp[..., j][part_w].mean()) if part_w.any() else 0.0
         confidence = float(want_p[region].mean())  # the asked category's probability
         return Grounding(
