@@ -290,3 +290,18 @@ def test_ours_a_map_sure_of_every_part_pixel_ranks_as_without_one():
                                                   int(part.sum())) is None
     first, info = _ours_first(Grounding(box, part, part, part_confidence=ones), obs)
     assert np.allclose(first, _fine_point(80, 30)) and "confident_part_points" not in info
+
+
+def test_ours_confident_contacts_with_the_whole_parts_centroid():
+    """``confident_centroid`` False: the contacts must still be on the confident points, but the
+    grasps are ranked by distance to the whole mask's centroid."""
+    obs, part, conf = _bleeding_part(core_end=70)
+    box = Grounding.box_from_mask(part)
+    gr = Grounding(box, part, part, part_confidence=conf)
+    # at column 58 (2 mm from the whole mask's centroid, column 59.5) against column 25 (near the
+    # confident points' centroid, 39.5), both on the core and equally scored
+    g = _grasps([_fine_point(25, 30), _fine_point(58, 30)], [0.5, 0.5])
+    ctx = GraspContext(np.zeros((0, 3)), np.zeros((0, 3)))
+    assert np.allclose(PartContactSelector().select(g, gr, obs, ctx).centers[0], _fine_point(25, 30))
+    out = PartContactSelector(confident_centroid=False).select(g, gr, obs, ctx)
+    assert np.allclose(out.centers[0], _fine_point(58, 30))

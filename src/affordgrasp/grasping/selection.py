@@ -242,6 +242,9 @@ class PartContactSelectorConfig:
     confident_min_share: float = 0.25
     #: the least number of confident points the confident set needs (count)
     confident_min_points: int = 10
+    #: with a confident set, the part centroid the grasps are ranked by is the confident points'
+    #: (False: every part point's, as without a map; only the contacts use the confident set)
+    confident_centroid: bool = True
     #: with a confident set, the part's uncertain points also count as the object's other parts for
     #: the finger-pad sweep and the crowding test (False: only object points off the whole part mask)
     uncertain_as_other: bool = False
@@ -287,6 +290,7 @@ class PartContactSelector:
         self.confident_min_share = float(cfg.confident_min_share)
         self.confident_min_points = int(cfg.confident_min_points)
         self.uncertain_as_other = bool(cfg.uncertain_as_other)
+        self.confident_centroid = bool(cfg.confident_centroid)
 
     def confident_points(self, grounding: Grounding | None, observation: Observation | None,
                          n_part: int) -> np.ndarray | None:
@@ -351,7 +355,7 @@ class PartContactSelector:
         d_c = d_c.reshape(-1, 2)
         d_centre, _ = on_tree.query(grasps.centers, k=1)
         on_part = np.where(known, np.all(d_c < self.contact_tol_m, axis=1), d_centre < 2 * self.contact_tol_m)
-        centroid = on_pts.mean(axis=0)
+        centroid = (on_pts if self.confident_centroid else part_pts).mean(axis=0)
         if confident_pts is not None and self.uncertain_as_other:
             # the part's uncertain points join the object's other parts (the fingers keep off them)
             tree = on_tree
