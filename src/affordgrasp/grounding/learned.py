@@ -45,6 +45,9 @@ from ..errors import GroundingError, InputError, PartGroundingError
 from ..registry import configure
 from ..types import Affordance, Grounding, Observation
 from .classes import BACKGROUND, CLASSES, OBJECT_CATEGORIES, class_names
+from .upsampling import part_confidence_map
+from .upsampling import upsample as _upsample
+from .upsampling import upsample_mask as _upsample_mask
 
 #: Subsampling from the frame to the network's working grid.
 DOWNSAMPLE = 2
@@ -69,9 +72,6 @@ REGION_MIN_PIECE_PX = 10
 #: A connected piece of another category this large (working-grid pixels) inside an object makes that
 #: category a second guess of the object, whatever its share (a spoon joined to a box it touches).
 LABEL_PIECE_PX = 150
-#: ``Grounding.part_confidence`` off the object takes the nearest object pixel's value within this many
-#: frame pixels of the object's box (the pipeline's mask snapping grows the masks by a few pixels).
-CONFIDENCE_GROW_PX = 16
 CHECKPOINT_FORMAT = "affordgrasp-part-segmenter"
 CHECKPOINT_VERSION = 1
 #: The weights shipped in the package.
@@ -385,54 +385,6 @@ def own_region(mask: np.ndarray, want_p: np.ndarray, min_prob: float,
     return keep if keep.any() else mask
 
 
-def _upsample(values: np.ndarray, shape: tuple[int, int], downsample: int) -> np.ndarray:
-    """Bilinear upsampling of working-grid (h, w, C) values to the frame ``shape`` (H, W, C)."""
-    import torch
-
-    t = torch.from_numpy(np.ascontiguousarray(np.moveaxis(values.astype(np.float32), -1, 0)))[None]
-    up = torch.nn.functional.interpolate(t, scale_factor=downsample, mode="bilinear", align_corners=False)[0]
-    out = np.zeros(tuple(shape) + (values.shape[-1],), dtype=np.float32)
-    h, w = min(shape[0], up.shape[1]), min(shape[1], up.shape[2])
-    out[:h, :w] = np.moveaxis(up[:, :h, :w].numpy(), 0, -1)
-    return out
-
-
-def _upsample_mask(mask: np.ndarray, shape: tuple[int, int], downsample: int) -> np.ndarray:
-    """Bilinear upsampling of a working-grid bool mask to the frame ``shape``, threshold 0.5."""
-    import torch
-
-    if not mask.any():
-        return np.zeros(shape, dtype=bool)
-    t = torch.from_numpy(mask.astype(np.float32))[None, None]
-    up = torch.nn.functional.interpolate(t, scale_factor=downsample, mode="bilinear", align_corners=False)[0, 0]
-    out = np.zeros(shape, dtype=bool)
-    h, w = min(shape[0], up.shape[0]), min(shape[1], up.shape[1])
-    out[:h, :w] = up[:h, :w].numpy() >= 0.5
-    return out
-
-
-def _part_confidence(part_probs: np.ndarray, j: int, object_mask: np.ndarray, downsample: int) -> np.ndarray:
-    """(H, W) float32 confidence of part ``j`` at the frame's resolution: the category's part
-    probabilities (working grid, (h, w, parts)) upsampled and then renormalised (a background pixel,
-    whose renormalised part probabilities mean nothing, adds almost nothing to either sum); off the
-    object, within :data:`CONFIDENCE_GROW_PX` of its box, the value of the nearest object pixel (the
-    pipeline grows the masks a few pixels to the depth edges, and those pixels are the object's)."""
-    from scipy import ndimage
-
-    shape = object_mask.shape
-    joint = _upsample(part_probs, shape, downsample)
-    conf = np.clip(joint[..., j] / np.maximum(joint.sum(-1), 1e-8), 0.0, 1.0).astype(np.float32)
-    if object_mask.any() and not object_mask.all():
-        v, u = np.nonzero(object_mask)
-        g = CONFIDENCE_GROW_PX
-        r0, r1 = max(int(v.min()) - g, 0), min(int(v.max()) + g + 1, shape[0])
-        c0, c1 = max(int(u.min()) - g, 0), min(int(u.max()) + g + 1, shape[1])
-        win = object_mask[r0:r1, c0:c1]
-        _, (r, c) = ndimage.distance_transform_edt(~win, return_distances=True, return_indices=True)
-        conf[r0:r1, c0:c1] = conf[r0:r1, c0:c1][r, c]
-    return conf
-
-
 @dataclass(frozen=True)
 class LearnedGrounderConfig:
     """Options of :class:`LearnedGrounder`."""
@@ -609,7 +561,7 @@ class LearnedGrounder:
         object_mask = _upsample_mask(region, shape, self.downsample)
         # the part decided at full resolution from the upsampled part probabilities (thin parts keep their width)
         part_mask = object_mask & (np.argmax(_upsample(pp, shape, self.downsample), axis=-1) == j)
-        part_confidence = _part_confidence(probs[..., idx], j, object_mask, self.downsample)
+        part_confidence = part_confidence_map(_upsample(probs[..., idx], shape, self.downsample), j, object_mask)
         part_score = float(pp[..., j][part_w].mean()) if part_w.any() else 0.0
         confidence = float(want_p[region].mean())  # the asked category's probability
         return Grounding(
