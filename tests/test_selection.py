@@ -182,6 +182,8 @@ def test_deferred_reachability_chooses_what_the_eager_filter_would(blocked):
 
 # --- ours with a grounder's per-pixel part confidence (1 px = 1 mm at 0.5 m) -----------------------
 FINE = CameraIntrinsics(120, 60, 500.0, 500.0, 60.0, 30.0)
+#: the confidence options on (the selector's defaults leave them off: see PartContactSelectorConfig)
+ON = {"confident_min_prob": 0.75}
 
 
 def _fine_point(u, v, z=0.5):
@@ -209,7 +211,7 @@ def _bleed_grasps():
 
 def _ours_first(grounding, obs, **options):
     ctx = GraspContext(np.zeros((0, 3)), np.zeros((0, 3)))
-    out = PartContactSelector(**options).select(_bleed_grasps(), grounding, obs, ctx)
+    out = PartContactSelector(**{**ON, **options}).select(_bleed_grasps(), grounding, obs, ctx)
     return out.centers[0], out.info
 
 
@@ -232,14 +234,14 @@ def test_ours_keeps_the_fingers_on_the_confident_part_pixels():
 
 def test_ours_confident_points_fall_back_to_the_whole_part_when_few_are_sure():
     obs, part, conf = _bleeding_part()
-    sel = PartContactSelector()
+    sel = PartContactSelector(**ON)
     box = Grounding.box_from_mask(part)
     n = int(part.sum())
     assert sel.confident_points(Grounding(box, part, part), obs, n) is None
     pts = sel.confident_points(Grounding(box, part, part, part_confidence=conf), obs, n)
     assert len(pts) == 800 and np.allclose(pts.mean(axis=0), _fine_point(29.5, 29.5), atol=1e-4)
     # 800 of 2000 points are confident: under a 50 % share the map is not used
-    assert PartContactSelector(confident_min_share=0.5).confident_points(
+    assert PartContactSelector(**ON, confident_min_share=0.5).confident_points(
         Grounding(box, part, part, part_confidence=conf), obs, n) is None
     with pytest.raises(InputError):
         sel.confident_points(Grounding(box, part, part, part_confidence=conf[:, :10]), obs, n)
@@ -255,7 +257,7 @@ def test_ours_uncertain_points_as_other_parts_keep_the_pads_off_them():
     box = Grounding.box_from_mask(part)
     gr = Grounding(box, part, part, part_confidence=conf)
     obj_pts = obs.points_cam(part)
-    sel = PartContactSelector(uncertain_as_other=True)
+    sel = PartContactSelector(**ON, uncertain_as_other=True)
     # closing along x: contacts 10 mm either side, 20 mm thick pads; the grasp at column 50 has its
     # contacts at columns 40 and 60 (confident) and a pad sweeping to column 80; at column 30, to 60
     near_edge, core = _fine_point(50, 30), _fine_point(30, 30)
@@ -263,7 +265,7 @@ def test_ours_uncertain_points_as_other_parts_keep_the_pads_off_them():
     conf_pts = sel.confident_points(gr, obs, len(obj_pts))
     on_part, _ = sel._score(g, obj_pts, obj_pts, conf_pts)
     assert not on_part[0] and on_part[1]
-    on_part_plain, _ = PartContactSelector()._score(g, obj_pts, obj_pts, conf_pts)
+    on_part_plain, _ = PartContactSelector(**ON)._score(g, obj_pts, obj_pts, conf_pts)
     assert on_part_plain.all()
 
 
@@ -286,8 +288,8 @@ def test_ours_a_map_sure_of_every_part_pixel_ranks_as_without_one():
     obs, part, _ = _bleeding_part()
     box = Grounding.box_from_mask(part)
     ones = np.ones(part.shape, np.float32)
-    assert PartContactSelector().confident_points(Grounding(box, part, part, part_confidence=ones), obs,
-                                                  int(part.sum())) is None
+    assert PartContactSelector(**ON).confident_points(Grounding(box, part, part, part_confidence=ones), obs,
+                                                      int(part.sum())) is None
     first, info = _ours_first(Grounding(box, part, part, part_confidence=ones), obs)
     assert np.allclose(first, _fine_point(80, 30)) and "confident_part_points" not in info
 
@@ -302,6 +304,18 @@ def test_ours_confident_contacts_with_the_whole_parts_centroid():
     # confident points' centroid, 39.5), both on the core and equally scored
     g = _grasps([_fine_point(25, 30), _fine_point(58, 30)], [0.5, 0.5])
     ctx = GraspContext(np.zeros((0, 3)), np.zeros((0, 3)))
-    assert np.allclose(PartContactSelector().select(g, gr, obs, ctx).centers[0], _fine_point(25, 30))
-    out = PartContactSelector(confident_centroid=False).select(g, gr, obs, ctx)
+    assert np.allclose(PartContactSelector(**ON).select(g, gr, obs, ctx).centers[0], _fine_point(25, 30))
+    out = PartContactSelector(**ON, confident_centroid=False).select(g, gr, obs, ctx)
     assert np.allclose(out.centers[0], _fine_point(58, 30))
+
+
+def test_ours_by_default_ignores_the_map():
+    """The defaults leave the confidence off (it lost on development seeds): a grounding with a map
+    ranks exactly as the same grounding without one."""
+    obs, part, conf = _bleeding_part()
+    box = Grounding.box_from_mask(part)
+    ctx = GraspContext(np.zeros((0, 3)), np.zeros((0, 3)))
+    with_map = PartContactSelector().select(_bleed_grasps(), Grounding(box, part, part, part_confidence=conf),
+                                            obs, ctx)
+    without = PartContactSelector().select(_bleed_grasps(), Grounding(box, part, part), obs, ctx)
+    assert np.array_equal(with_map.poses, without.poses) and with_map.info == without.info

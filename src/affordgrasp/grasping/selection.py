@@ -232,8 +232,10 @@ class PartContactSelectorConfig:
     #: part's points whose pixel has at least this confidence (0..1) are its confident points: the
     #: finger contacts must lie on them (``contact_tol_m``) and the part centroid is theirs, so that a
     #: part mask bleeding across the part's boundary does not pull the fingers onto the next part;
-    #: 0 and ``confident_rel`` 0 = ignore the map
-    confident_min_prob: float = 0.75
+    #: 0 and ``confident_rel`` 0 = ignore the map. Off by default: on development seeds 200-299
+    #: (perceived tier, realsense, single) 0.75 won 3 and lost 5 episodes against the map ignored,
+    #: 0.5 won 2 and lost 4 (docs/results.md)
+    confident_min_prob: float = 0.0
     #: ... and at least this share (0..1) of the most confident part pixel's confidence (a thin part the
     #: network is never sure of, a wine glass's stem, keeps its surest pixels, not its seams); 0 = none
     confident_rel: float = 0.0
