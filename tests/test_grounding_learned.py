@@ -334,3 +334,23 @@ def test_grounding_carries_the_asked_parts_per_pixel_confidence():
     assert not res.object_mask[rows, right].any()
     assert np.allclose(conf[rows, right], conf[rows, right - 1]) and conf[rows, right].min() > 0.9
     assert conf[~res.object_mask].max() <= 1.0
+
+
+def test_the_confidence_window_equals_the_whole_frames_upsampling():
+    """``part_confidence_map`` upsamples only a crop around the object: the same values as the whole
+    frame's upsampling, renormalised, with off-object pixels given their nearest object pixel's."""
+    from scipy import ndimage
+
+    from affordgrasp.grounding.upsampling import CONFIDENCE_GROW_PX, part_confidence_map, upsample
+
+    probs = np.random.default_rng(0).random((24, 32, 3)).astype(np.float32)
+    for box in ((10, 30, 12, 40), (0, 6, 0, 9), (40, 48, 55, 64)):
+        mask = np.zeros((48, 64), bool)
+        mask[box[0]:box[1], box[2]:box[3]] = True
+        up = upsample(probs, (48, 64), 2)
+        ref = np.clip(up[..., 1] / up.sum(-1), 0, 1)
+        _, (r, c) = ndimage.distance_transform_edt(~mask, return_distances=True, return_indices=True)
+        got = part_confidence_map(probs, 1, mask, 2)
+        near = ndimage.binary_dilation(mask, iterations=CONFIDENCE_GROW_PX)
+        assert np.allclose(got[near], ref[r, c][near], atol=1e-6)
+        assert np.allclose(got[mask], ref[mask], atol=1e-6)

@@ -23,8 +23,8 @@ when the region holds none of it). Masks are upsampled to the frame's resolution
 probability over the object's pixels, ``part`` the mean renormalised part probability over the
 part's pixels (0 when the part is not seen), plus ``object_pixels`` / ``part_pixels``. The
 grounding's ``part_confidence`` is the renormalised probability of the asked part per pixel at the
-frame's resolution (the part probabilities upsampled, then renormalised; off the object, the
-nearest object pixel's): the ``ours`` selector keeps the fingers on its confident pixels.
+frame's resolution near the object (``upsampling.part_confidence_map``): the ``ours`` selector can
+keep the fingers on its confident pixels.
 
 :meth:`LearnedGrounder.perceive` lists the objects found (category, pixels, confidence): the
 benchmark gives these labels to the reasoner instead of the simulator's (``candidates_source``
@@ -561,7 +561,7 @@ class LearnedGrounder:
         object_mask = _upsample_mask(region, shape, self.downsample)
         # the part decided at full resolution from the upsampled part probabilities (thin parts keep their width)
         part_mask = object_mask & (np.argmax(_upsample(pp, shape, self.downsample), axis=-1) == j)
-        part_confidence = part_confidence_map(_upsample(probs[..., idx], shape, self.downsample), j, object_mask)
+        part_confidence = part_confidence_map(probs[..., idx], j, object_mask, self.downsample)
         part_score = float(pp[..., j][part_w].mean()) if part_w.any() else 0.0
         confidence = float(want_p[region].mean())  # the asked category's probability
         return Grounding(

@@ -36,23 +36,32 @@ def upsample_mask(mask: np.ndarray, shape: tuple[int, int], downsample: int) -> 
     return out
 
 
-def part_confidence_map(part_probs: np.ndarray, j: int, object_mask: np.ndarray,
+def part_confidence_map(part_probs: np.ndarray, j: int, object_mask: np.ndarray, downsample: int,
                         grow_px: int = CONFIDENCE_GROW_PX) -> np.ndarray:
-    """(H, W) float32 confidence of part ``j`` from the object category's part probabilities at the
-    frame's resolution (H, W, parts), not yet renormalised: renormalised here, after the upsampling,
-    so that a background pixel (whose renormalised part probabilities mean nothing) adds almost
-    nothing to either sum. Off the object, within ``grow_px`` of its box, the value of the nearest
-    object pixel (the masks the pipeline grows over the object's surface are judged as the object's)."""
+    """(H, W) float32 confidence of part ``j`` from the object category's part probabilities on the
+    working grid ((h, w, parts), not renormalised): upsampled like :func:`upsample`, then
+    renormalised, so that a background pixel (whose renormalised part probabilities mean nothing)
+    adds almost nothing to either sum. Only the object's box grown by ``grow_px`` is computed (0
+    beyond it); there, off the object, each pixel takes the nearest object pixel's value (the masks
+    the pipeline grows over the object's surface are judged as the object's)."""
     from scipy import ndimage
 
-    probs = np.asarray(part_probs, dtype=np.float32)
-    conf = np.clip(probs[..., j] / np.maximum(probs.sum(-1), 1e-8), 0.0, 1.0).astype(np.float32)
     mask = np.asarray(object_mask, bool)
-    if mask.any() and not mask.all():
-        v, u = np.nonzero(mask)
-        r0, r1 = max(int(v.min()) - grow_px, 0), min(int(v.max()) + grow_px + 1, mask.shape[0])
-        c0, c1 = max(int(u.min()) - grow_px, 0), min(int(u.max()) + grow_px + 1, mask.shape[1])
-        _, (r, c) = ndimage.distance_transform_edt(~mask[r0:r1, c0:c1], return_distances=True,
-                                                   return_indices=True)
-        conf[r0:r1, c0:c1] = conf[r0:r1, c0:c1][r, c]
+    H, W = mask.shape
+    conf = np.zeros((H, W), dtype=np.float32)
+    if not mask.any():
+        return conf
+    d = int(downsample)
+    v, u = np.nonzero(mask)
+    r0, r1 = max(int(v.min()) - grow_px, 0), min(int(v.max()) + grow_px + 1, H)
+    c0, c1 = max(int(u.min()) - grow_px, 0), min(int(u.max()) + grow_px + 1, W)
+    # the working-grid crop, 2 cells wider than the window: its upsampling equals the whole frame's there
+    h, w = part_probs.shape[:2]
+    a0, a1 = max(r0 // d - 2, 0), min(-(-r1 // d) + 2, h)
+    b0, b1 = max(c0 // d - 2, 0), min(-(-c1 // d) + 2, w)
+    crop = np.asarray(part_probs[a0:a1, b0:b1], dtype=np.float32)
+    up = upsample(crop, ((a1 - a0) * d, (b1 - b0) * d), d)[r0 - a0 * d:r1 - a0 * d, c0 - b0 * d:c1 - b0 * d]
+    win = np.clip(up[..., j] / np.maximum(up.sum(-1), 1e-8), 0.0, 1.0).astype(np.float32)
+    _, (r, c) = ndimage.distance_transform_edt(~mask[r0:r1, c0:c1], return_distances=True, return_indices=True)
+    conf[r0:r1, c0:c1] = win[r, c]
     return conf
