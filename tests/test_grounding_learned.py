@@ -312,3 +312,45 @@ def _render_obs(setting, category, seed):
 
     with make_scene(setting, category, seed) as scene:
         return scene.render().observation
+
+
+def test_grounding_carries_the_asked_parts_per_pixel_confidence():
+    """``part_confidence``: the renormalised probability of the asked part per frame pixel, high on
+    the part, low on the object's other parts, off the object the nearest object pixel's."""
+    lab, depth = _cup_scene()
+    res = _grounder(lab).ground(_obs(depth=depth), Affordance("drink", "cup", "handle", "grasp"))
+    conf = res.part_confidence
+    assert conf is not None and conf.shape == res.part_mask.shape and conf.dtype == np.float32
+    assert 0.0 <= conf.min() and conf.max() <= 1.0
+    # the handle's silhouette against the background stays sure; only its seam with the body is not
+    assert np.median(conf[res.part_mask]) > 0.99 and conf[res.part_mask].mean() > 0.9
+    assert conf[res.part_mask].min() >= 0.4
+    body = res.object_mask & ~res.part_mask
+    assert body.any() and conf[body].mean() < 0.05
+    # off the object: the nearest object pixel's value (the masks the pipeline grows stay the object's)
+    v, u = np.nonzero(res.part_mask)
+    right = u.max() + 1  # the handle's outer edge, and beyond it the background
+    rows = v[u == u.max()]
+    assert not res.object_mask[rows, right].any()
+    assert np.allclose(conf[rows, right], conf[rows, right - 1]) and conf[rows, right].min() > 0.9
+    assert conf[~res.object_mask].max() <= 1.0
+
+
+def test_the_confidence_window_equals_the_whole_frames_upsampling():
+    """``part_confidence_map`` upsamples only a crop around the object: the same values as the whole
+    frame's upsampling, renormalised, with off-object pixels given their nearest object pixel's."""
+    from scipy import ndimage
+
+    from affordgrasp.grounding.upsampling import CONFIDENCE_GROW_PX, part_confidence_map, upsample
+
+    probs = np.random.default_rng(0).random((24, 32, 3)).astype(np.float32)
+    for box in ((10, 30, 12, 40), (0, 6, 0, 9), (40, 48, 55, 64)):
+        mask = np.zeros((48, 64), bool)
+        mask[box[0]:box[1], box[2]:box[3]] = True
+        up = upsample(probs, (48, 64), 2)
+        ref = np.clip(up[..., 1] / up.sum(-1), 0, 1)
+        _, (r, c) = ndimage.distance_transform_edt(~mask, return_distances=True, return_indices=True)
+        got = part_confidence_map(probs, 1, mask, 2)
+        near = ndimage.binary_dilation(mask, iterations=CONFIDENCE_GROW_PX)
+        assert np.allclose(got[near], ref[r, c][near], atol=1e-6)
+        assert np.allclose(got[mask], ref[mask], atol=1e-6)

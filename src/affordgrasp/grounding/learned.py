@@ -21,7 +21,10 @@ part probabilities, renormalised), and the asked part is kept (sought over the w
 when the region holds none of it). Masks are upsampled to the frame's resolution
 (bilinear on the working-grid masks, threshold one half). Scores: ``object`` is the mean category
 probability over the object's pixels, ``part`` the mean renormalised part probability over the
-part's pixels (0 when the part is not seen), plus ``object_pixels`` / ``part_pixels``.
+part's pixels (0 when the part is not seen), plus ``object_pixels`` / ``part_pixels``. The
+grounding's ``part_confidence`` is the renormalised probability of the asked part per pixel at the
+frame's resolution near the object (``upsampling.part_confidence_map``): the ``ours`` selector can
+keep the fingers on its confident pixels.
 
 :meth:`LearnedGrounder.perceive` lists the objects found (category, pixels, confidence): the
 benchmark gives these labels to the reasoner instead of the simulator's (``candidates_source``
@@ -42,6 +45,9 @@ from ..errors import GroundingError, InputError, PartGroundingError
 from ..registry import configure
 from ..types import Affordance, Grounding, Observation
 from .classes import BACKGROUND, CLASSES, OBJECT_CATEGORIES, class_names
+from .upsampling import part_confidence_map
+from .upsampling import upsample as _upsample
+from .upsampling import upsample_mask as _upsample_mask
 
 #: Subsampling from the frame to the network's working grid.
 DOWNSAMPLE = 2
@@ -379,32 +385,6 @@ def own_region(mask: np.ndarray, want_p: np.ndarray, min_prob: float,
     return keep if keep.any() else mask
 
 
-def _upsample(values: np.ndarray, shape: tuple[int, int], downsample: int) -> np.ndarray:
-    """Bilinear upsampling of working-grid (h, w, C) values to the frame ``shape`` (H, W, C)."""
-    import torch
-
-    t = torch.from_numpy(np.ascontiguousarray(np.moveaxis(values.astype(np.float32), -1, 0)))[None]
-    up = torch.nn.functional.interpolate(t, scale_factor=downsample, mode="bilinear", align_corners=False)[0]
-    out = np.zeros(tuple(shape) + (values.shape[-1],), dtype=np.float32)
-    h, w = min(shape[0], up.shape[1]), min(shape[1], up.shape[2])
-    out[:h, :w] = np.moveaxis(up[:, :h, :w].numpy(), 0, -1)
-    return out
-
-
-def _upsample_mask(mask: np.ndarray, shape: tuple[int, int], downsample: int) -> np.ndarray:
-    """Bilinear upsampling of a working-grid bool mask to the frame ``shape``, threshold 0.5."""
-    import torch
-
-    if not mask.any():
-        return np.zeros(shape, dtype=bool)
-    t = torch.from_numpy(mask.astype(np.float32))[None, None]
-    up = torch.nn.functional.interpolate(t, scale_factor=downsample, mode="bilinear", align_corners=False)[0, 0]
-    out = np.zeros(shape, dtype=bool)
-    h, w = min(shape[0], up.shape[0]), min(shape[1], up.shape[1])
-    out[:h, :w] = up[:h, :w].numpy() >= 0.5
-    return out
-
-
 @dataclass(frozen=True)
 class LearnedGrounderConfig:
     """Options of :class:`LearnedGrounder`."""
@@ -581,6 +561,7 @@ class LearnedGrounder:
         object_mask = _upsample_mask(region, shape, self.downsample)
         # the part decided at full resolution from the upsampled part probabilities (thin parts keep their width)
         part_mask = object_mask & (np.argmax(_upsample(pp, shape, self.downsample), axis=-1) == j)
+        part_confidence = part_confidence_map(probs[..., idx], j, object_mask, self.downsample)
         part_score = float(pp[..., j][part_w].mean()) if part_w.any() else 0.0
         confidence = float(want_p[region].mean())  # the asked category's probability
         return Grounding(
@@ -592,6 +573,7 @@ class LearnedGrounder:
             object_label=f"{want} (learned{', seen mostly as ' + obj.category if secondary else ''}, "
                          f"confidence {confidence:.2f})",
             part_label=f"{by_norm[want_part]} (learned{'' if part_mask.any() else ': not seen'})",
+            part_confidence=part_confidence,
         )
 
 
