@@ -34,11 +34,11 @@ class _FixedNet:
         return self.logits
 
 
-def _grounder(labels: np.ndarray) -> L.LearnedGrounder:
+def _grounder(labels: np.ndarray, **options) -> L.LearnedGrounder:
     g = L.LearnedGrounder.__new__(L.LearnedGrounder)
     g.net, g.checkpoint, g.weights = _FixedNet(labels), {}, "test"
     g.downsample, g.threads, g._cache = 2, None, None
-    g.config = L.LearnedGrounderConfig()
+    g.config = L.LearnedGrounderConfig(**options)
     return g
 
 
@@ -318,7 +318,9 @@ def test_grounding_carries_the_asked_parts_per_pixel_confidence():
     """``part_confidence``: the renormalised probability of the asked part per frame pixel, high on
     the part, low on the object's other parts, off the object the nearest object pixel's."""
     lab, depth = _cup_scene()
-    res = _grounder(lab).ground(_obs(depth=depth), Affordance("drink", "cup", "handle", "grasp"))
+    aff = Affordance("drink", "cup", "handle", "grasp")
+    assert _grounder(lab).ground(_obs(depth=depth), aff).part_confidence is None  # only when asked
+    res = _grounder(lab, confidence_map=True).ground(_obs(depth=depth), aff)
     conf = res.part_confidence
     assert conf is not None and conf.shape == res.part_mask.shape and conf.dtype == np.float32
     assert 0.0 <= conf.min() and conf.max() <= 1.0

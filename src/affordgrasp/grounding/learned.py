@@ -407,6 +407,9 @@ class LearnedGrounderConfig:
     #: form one component, and without the cut the part step hands the neighbour's pixels to the
     #: asked object's parts
     region_min_prob: float = REGION_MIN_PROB
+    #: also give the grounding's per-pixel ``part_confidence`` (about 3 ms a frame): the ``ours``
+    #: selector's ``confident_*`` options use it, and do nothing without it
+    confidence_map: bool = False
 
     def __post_init__(self) -> None:
         if not 0.0 < float(self.label_share) <= 1.0:
@@ -561,7 +564,8 @@ class LearnedGrounder:
         object_mask = _upsample_mask(region, shape, self.downsample)
         # the part decided at full resolution from the upsampled part probabilities (thin parts keep their width)
         part_mask = object_mask & (np.argmax(_upsample(pp, shape, self.downsample), axis=-1) == j)
-        part_confidence = part_confidence_map(probs[..., idx], j, object_mask, self.downsample)
+        part_confidence = (part_confidence_map(probs[..., idx], j, object_mask, self.downsample)
+                           if self.config.confidence_map else None)
         part_score = float(pp[..., j][part_w].mean()) if part_w.any() else 0.0
         confidence = float(want_p[region].mean())  # the asked category's probability
         return Grounding(
