@@ -17,6 +17,18 @@ import numpy as np
 from scipy import ndimage as ndi
 
 
+def _finder(parent: np.ndarray):
+    """The root-finding function of a union-find forest kept in ``parent`` (with path halving)."""
+
+    def find(a: int) -> int:
+        while parent[a] != a:
+            parent[a] = parent[parent[a]]
+            a = parent[a]
+        return a
+
+    return find
+
+
 def atom_chroma(atoms: np.ndarray, n: int, feat: np.ndarray) -> np.ndarray:
     """(n + 1, 2) mean chromaticity of every atom (row 0 unused)."""
     flat = atoms.ravel()
@@ -36,12 +48,7 @@ def colour_regions(atoms: np.ndarray, labels: np.ndarray, n: int, feat: np.ndarr
     inst = np.zeros(n + 1, np.int64)
     inst[idx] = labels.ravel()
     parent = np.arange(n + 1)
-
-    def find(a: int) -> int:
-        while parent[a] != a:
-            parent[a] = parent[parent[a]]
-            a = parent[a]
-        return a
+    find = _finder(parent)
 
     present = np.unique(idx[idx > 0])
     for i in np.unique(inst[present]):
@@ -64,12 +71,7 @@ def merge_atoms(atoms: np.ndarray, n: int, z: np.ndarray, valid: np.ndarray, rgb
     the pairs that passed only the looser test, as (atom, atom, contact row, contact column, one
     colour)). ``cfg``: the :class:`~affordgrasp.segmentation.tabletop.SegmenterConfig`."""
     parent = np.arange(n + 1)
-
-    def find(a: int) -> int:
-        while parent[a] != a:
-            parent[a] = parent[parent[a]]
-            a = parent[a]
-        return a
+    find = _finder(parent)
 
     if n < 2:
         return parent, []

@@ -89,17 +89,18 @@ class SegmenterConfig:
     #: joined a simulated pan to its handle but, on a real sensor's smoothed depth, the touching
     #: objects of a cluttered table too.)
     attach_close: float = 0.8
+    attach_strict: float = 0.2
+    max_attached: int = 3
     #: ... but merged when the two make an island of the foreground by themselves (nothing else
     #: touches them) and have one colour, or one is elongated (principal axes ``end_elongation``
-    #: to 1 or more) and they touch at its end (:func:`~affordgrasp.segmentation.joining.join_island_pairs`)
+    #: to 1 or more) and they touch at its end
+    #: (:func:`~affordgrasp.segmentation.joining.join_island_pairs`)
     island_pairs: bool = True
     end_elongation: float = 2.0
     #: an island bridges gaps of up to this many pixels (a scissors' rings apart from its blades)
     island_gap_px: int = 4
     #: ... between two segments that both lie flat (95th percentile of height at most this, metres)
     island_gap_flat_m: float = 0.03
-    attach_strict: float = 0.2
-    max_attached: int = 3
     #: images wider than this are processed on a subsampled grid (pixels)
     work_width_px: int = 320
     #: RANSAC hypotheses of the support plane
