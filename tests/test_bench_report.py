@@ -65,6 +65,20 @@ def test_summarise_counts_rates_and_order(grid):
     assert again["timings_ms"] != sm["timings_ms"]
 
 
+def test_the_marks_grounders_oracle_picker_is_named_an_oracle(grid):
+    from affordgrasp.bench.report import render_report
+
+    marks = {"reasoner": "knowledge", "grounder": "marks", "grasp": "antipodal"}
+    recs = [dict(_rec(s, True, backends=marks),
+                 grounding={"marks": {"picker": "oracle (ground-truth IoU; simulation only)"}}) for s in grid]
+    sm = summarise(recs, grid)
+    assert sm["backends"]["oracle_stages"] == ["grounder"]
+    assert sm["backends"]["used"]["grounder"] == ["marks (oracle picker)"]
+    assert "marks (oracle picker)" in render_report(sm) and "oracle used for: grounder" in render_report(sm)
+    vlm = [dict(_rec(s, True, backends=marks), grounding={"marks": {"picker": "vlm (qwen)"}}) for s in grid]
+    assert summarise(vlm, grid)["backends"]["oracle_stages"] == []
+
+
 def test_missing_episodes_are_reported(grid):
     sm = summarise([_rec(s, True) for s in grid[:5]], grid)
     assert sm["episodes"]["executed"] == 5 and len(sm["episodes"]["missing"]) == len(grid) - 5

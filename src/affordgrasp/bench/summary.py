@@ -222,17 +222,20 @@ def _backends_used(recs: Sequence[Mapping[str, Any]], wanted: Mapping[str, Episo
         sel = (r.get("spec") or {}).get("backends", {}).get("selector")
         if sel and "selector" not in used:
             used["selector"] = sel
+        picker = str((((r.get("grounding") or {}).get("marks") or {}).get("picker")) or "")
         for stage, name in used.items():
             if name is None:
                 continue
             name = str(name)
+            if stage == "grounder" and picker.startswith("oracle"):
+                name += " (oracle picker)"  # the marks grounder choosing by ground-truth IoU: an oracle
             for table in (backends.setdefault(stage, []), by_method.setdefault(m, {}).setdefault(stage, [])):
                 if name not in table:
                     table.append(name)
     for table in [backends, *by_method.values()]:
         for stage in table:
             table[stage].sort()
-    oracle = sorted(stage for stage, names in backends.items() if "oracle" in names)
+    oracle = sorted(stage for stage, names in backends.items() if any("oracle" in n for n in names))
     return backends, by_method, oracle
 
 
