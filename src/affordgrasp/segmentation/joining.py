@@ -16,6 +16,10 @@ from typing import Any
 import numpy as np
 from scipy import ndimage as ndi
 
+#: an island's major segments hold at least this share of its largest segment's pixels (an edge's
+#: sliver of mixed colour, a rim's highlight, neither counts nor blocks)
+MAJOR_SHARE = 0.2
+
 
 def _finder(parent: np.ndarray):
     """The root-finding function of a union-find forest kept in ``parent`` (with path halving)."""
@@ -209,7 +213,7 @@ def join_island_pairs(merged: np.ndarray, roots: np.ndarray, loose: list, min_ar
             # an island's major segments: a fragment under 15 % of its largest (an edge's sliver of
             # mixed colour) neither counts nor blocks
             top = max((size[r] for r in segs), default=0)
-            members[k] = {r for r in segs if size[r] >= 0.15 * top}
+            members[k] = {r for r in segs if size[r] >= MAJOR_SHARE * top}
     seg_island = {r: k for k, segs in members.items() for r in segs}
     roots = roots.copy()
     pairs = [(int(roots[a]), int(roots[b]), v, u, one) for a, b, v, u, one in loose]
