@@ -187,7 +187,7 @@ def join_island_pairs(merged: np.ndarray, roots: np.ndarray, loose: list, min_ar
     cluster above the plane, one object" has it, where nothing else speaks against it.
 
     An island is 8-connected foreground with table all round (gaps of up to ``gap`` pixels
-    bridged); its major segments have ``min_area`` pixels or more and at least 15 % of its largest
+    bridged); its major segments have ``min_area`` pixels or more and at least 20 % (``MAJOR_SHARE``) of its largest
     (an edge's sliver of mixed colour neither counts nor blocks). An island of exactly two is one
     object when they passed the looser test of :func:`merge_atoms` or share a colour (``chroma``:
     mean chromaticity per segment, ``same`` apart at most: a glass's bowl and foot), and either
@@ -210,7 +210,7 @@ def join_island_pairs(merged: np.ndarray, roots: np.ndarray, loose: list, min_ar
     for k, sl in enumerate(where, 1):
         if sl is not None:
             segs = set(int(v) for v in np.unique(merged[sl][islands[sl] == k])) & big
-            # an island's major segments: a fragment under 15 % of its largest (an edge's sliver of
+            # an island's major segments: a fragment under MAJOR_SHARE of its largest (an edge's sliver of
             # mixed colour) neither counts nor blocks
             top = max((size[r] for r in segs), default=0)
             members[k] = {r for r in segs if size[r] >= MAJOR_SHARE * top}
