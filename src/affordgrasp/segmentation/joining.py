@@ -21,6 +21,11 @@ from scipy import ndimage as ndi
 MAJOR_SHARE = 0.2
 
 
+def same_colour(chroma: np.ndarray, a: int, b: int, same: float) -> bool:
+    """Whether rows ``a`` and ``b`` of ``chroma`` (mean chromaticities) are at most ``same`` apart (L1)."""
+    return float(np.abs(chroma[a] - chroma[b]).sum()) < same
+
+
 def _finder(parent: np.ndarray):
     """The root-finding function of a union-find forest kept in ``parent`` (with path halving)."""
 
@@ -72,8 +77,8 @@ def colour_regions(atoms: np.ndarray, labels: np.ndarray, n: int, feat: np.ndarr
 def merge_atoms(atoms: np.ndarray, n: int, z: np.ndarray, valid: np.ndarray, rgb: np.ndarray,
                  pix_m: np.ndarray, sigma_z: np.ndarray, cfg: Any, scale: float) -> tuple[np.ndarray, list]:
     """Union-find over atoms that face each other across cuts: (one root label per atom, 0 kept;
-    the pairs that passed only the looser test, as (atom, atom, contact row, contact column, one
-    colour)). ``cfg``: the :class:`~affordgrasp.segmentation.tabletop.SegmenterConfig`."""
+    the pairs that passed only the looser test, as (atom, atom, contact row, contact column)).
+    ``cfg``: the :class:`~affordgrasp.segmentation.tabletop.SegmenterConfig`."""
     parent = np.arange(n + 1)
     find = _finder(parent)
 
@@ -142,21 +147,21 @@ def merge_atoms(atoms: np.ndarray, n: int, z: np.ndarray, valid: np.ndarray, rgb
         # a small atom (a scissors' ring, a thin handle's end) touches along a short contact only
         small = float(np.sqrt(min(cnt[a], cnt[b])))
         min_contact = min(base_contact, max(2.0, cfg.small_contact * small))
-        same_colour = float(np.abs(chroma[a] - chroma[b]).sum()) < 0.5 * cfg.chroma_edge
+        one_colour = same_colour(chroma, a, b, cfg.same_chroma)
         if na < min_contact:
-            if same_colour:  # one colour, a contact too short to test (a glass's thin stem): attached
-                loose.append((a, b, float(cv_), float(cu_), True))
+            if one_colour:  # one colour, a contact too short to test (a glass's thin stem): attached
+                loose.append((a, b, float(cv_), float(cu_)))
             continue
-        if same_colour:
+        if one_colour:
             # one colour on both sides of a cut: one object (a rim, a handle cut off by its ramp)
             merge = (nk >= min_contact and nc >= 0.5 * nk) or nk < 0.2 * na
             if not merge:  # one colour across a depth step: a glass's bowl over its foot
-                loose.append((a, b, float(cv_), float(cu_), True))
+                loose.append((a, b, float(cv_), float(cu_)))
         else:
             # two colours: one object only where the surface continues along a long contact
             merge = nk >= 2 * min_contact and ns >= 0.8 * nk
             if not merge and nk >= 2 * min_contact and nc >= cfg.attach_close * nk and ns >= cfg.attach_strict * nk:
-                loose.append((a, b, float(cv_), float(cu_), False))
+                loose.append((a, b, float(cv_), float(cu_)))
         if merge:
             ra, rb = find(a), find(b)
             if ra != rb:
@@ -216,14 +221,15 @@ def join_island_pairs(merged: np.ndarray, roots: np.ndarray, loose: list, min_ar
             members[k] = {r for r in segs if size[r] >= MAJOR_SHARE * top}
     seg_island = {r: k for k, segs in members.items() for r in segs}
     roots = roots.copy()
-    pairs = [(int(roots[a]), int(roots[b]), v, u, one) for a, b, v, u, one in loose]
+    pairs: list[tuple[int, int, tuple[float, float] | None]] = [(int(roots[a]), int(roots[b]), (v, u))
+                                                                  for a, b, v, u in loose]
     # two segments of one colour that share an island though their contact is too short to be tested
     # (a glass's bowl and foot, joined by a stem a few pixels wide)
     linked = {(min(ra, rb), max(ra, rb)) for ra, rb, *_ in pairs}
     for k, segs in members.items():
         if len(segs) == 2:
             ra, rb = sorted(segs)
-            pairs.append((ra, rb, 0.0, 0.0, True))
+            pairs.append((ra, rb, None))
             if (ra, rb) not in linked:
                 # no contact was tested (a gap of a few pixels: a scissors' rings and blades): where
                 # they come closest stands for the contact of the end test
@@ -236,8 +242,7 @@ def join_island_pairs(merged: np.ndarray, roots: np.ndarray, loose: list, min_ar
                           for r in (ra, rb)) if heights is not None else True
                 if d[vb[j], ub[j]] > 1.5 and low:  # apart (segments that touch had their contact tested)
                     va, ua = iv[vb[j], ub[j]], iu[vb[j], ub[j]]
-                    pairs.append((ra, rb, sl[0].start + 0.5 * (vb[j] + va), sl[1].start + 0.5 * (ub[j] + ua),
-                                  False))
+                    pairs.append((ra, rb, (sl[0].start + 0.5 * (vb[j] + va), sl[1].start + 0.5 * (ub[j] + ua))))
     done: set[int] = set()
     # an island of up to four segments of one colour is one object (a glass cut into bowl, rim and foot)
     for k, segs in members.items():
@@ -247,19 +252,21 @@ def join_island_pairs(merged: np.ndarray, roots: np.ndarray, loose: list, min_ar
                 for r in segs:
                     roots[roots == r] = min(segs)
                 done.add(k)
-    for ra, rb, v, u, _one in pairs:
+    for ra, rb, at in pairs:
         if ra == rb or ra not in big or rb not in big:
             continue
         k = seg_island.get(ra)
         if k is None or k in done or k != seg_island.get(rb) or len(members[k]) != 2:
             continue
-        if float(np.abs(chroma[ra] - chroma[rb]).sum()) < same:
+        if same_colour(chroma, ra, rb, same):
             join = True
+        elif at is None:  # no contact point to test the ends at
+            join = False
         else:
             sl = where[k - 1]
             sub = np.where(islands[sl] == k, merged[sl], 0)
-            v0, u0 = sl[0].start, sl[1].start
-            join = (v, u) != (0.0, 0.0) and any(elongated_end(sub == r, v - v0, u - u0, elongation) for r in (ra, rb))
+            v, u = at[0] - sl[0].start, at[1] - sl[1].start
+            join = any(elongated_end(sub == r, v, u, elongation) for r in (ra, rb))
         if join:
             roots[roots == max(ra, rb)] = min(ra, rb)
             done.add(k)
@@ -279,7 +286,7 @@ def attached_groups(i: int, attached: dict[int, set[int]], chroma: np.ndarray, s
         while todo:
             a = todo.pop()
             for b in attached.get(a, ()):
-                if b != i and b not in group and float(np.abs(chroma[a] - chroma[b]).sum()) < same:
+                if b != i and b not in group and same_colour(chroma, a, b, same):
                     group.add(b)
                     todo.append(b)
         seen |= group

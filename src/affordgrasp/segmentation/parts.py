@@ -34,6 +34,13 @@ class PartProposal:
     kind: str
     axis: str = ""
 
+    @classmethod
+    def from_mask(cls, mask: np.ndarray, kind: str, axis: str = "") -> PartProposal:
+        """The proposal of a full-size (H, W) bool ``mask`` (not empty), cropped to its box."""
+        vs, us = np.nonzero(mask)
+        v0, v1, u0, u1 = int(vs.min()), int(vs.max()) + 1, int(us.min()), int(us.max()) + 1
+        return cls(np.asarray(mask, bool)[v0:v1, u0:u1].copy(), (v0, v1, u0, u1), tuple(mask.shape), kind, axis)
+
     @property
     def mask(self) -> np.ndarray:
         out = np.zeros(self.shape, bool)

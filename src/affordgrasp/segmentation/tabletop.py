@@ -40,7 +40,7 @@ from scipy import ndimage as ndi
 from ..cloud import SupportPlane, estimate_support, estimate_table_height
 from ..errors import ConfigError, InputError
 from ..types import CameraIntrinsics
-from .joining import atom_chroma, attached_groups, colour_regions, join_island_pairs, merge_atoms
+from .joining import atom_chroma, attached_groups, colour_regions, join_island_pairs, merge_atoms, same_colour
 from .parts import MAX_PROPOSALS, PartProposal, propose_parts
 
 __all__ = ["MAX_PROPOSALS", "PartProposal", "Segmentation", "SegmenterConfig", "propose_parts", "segment_tabletop"]
@@ -107,6 +107,11 @@ class SegmenterConfig:
     plane_iterations: int = 150
     #: seed of the plane's RANSAC (the result is deterministic for a given seed)
     seed: int = 0
+
+    @property
+    def same_chroma(self) -> float:
+        """Mean chromaticities closer than this (half ``chroma_edge``) are one colour."""
+        return 0.5 * self.chroma_edge
 
     def __post_init__(self) -> None:
         for name in ("min_height_m", "noise_k", "colour_dist", "jump_m", "step_slope", "continuity_m", "chroma_edge"):
@@ -394,13 +399,13 @@ def _instances(rgb: np.ndarray, z: np.ndarray, K: CameraIntrinsics, T_world_came
                 cols = atom_chroma(atoms, n_atoms, feat)
                 near = atoms[iv[cand], iu[cand]]
                 dch = np.abs(feat[..., :2][cand] - cols[near]).sum(axis=1)
-                take[cand] = dch < 0.5 * cfg.chroma_edge
+                take[cand] = dch < cfg.same_chroma
         atoms[take] = atoms[iv[take], iu[take]]
     merged = roots[atoms]
     min_area = max(8, int(cfg.min_area_px * scale * scale))
     if cfg.island_pairs:
         chroma = atom_chroma(merged, int(merged.max()), feat)
-        roots = join_island_pairs(merged, roots, loose, min_area, chroma, 0.5 * cfg.chroma_edge,
+        roots = join_island_pairs(merged, roots, loose, min_area, chroma, cfg.same_chroma,
                                    cfg.end_elongation, int(round(cfg.island_gap_px * scale)), h, cfg.island_gap_flat_m)
         merged = roots[atoms]
     # holes inside an instance (no depth, table-like colour: a reflection) stay out; drop specks
@@ -416,7 +421,7 @@ def _instances(rgb: np.ndarray, z: np.ndarray, K: CameraIntrinsics, T_world_came
         if ia and ib and ia != ib:
             attached.setdefault(ia, set()).add(ib)
             attached.setdefault(ib, set()).add(ia)
-    regions = colour_regions(np.where(labels > 0, atoms, 0), labels, n_atoms, feat, 0.5 * cfg.chroma_edge)
+    regions = colour_regions(np.where(labels > 0, atoms, 0), labels, n_atoms, feat, cfg.same_chroma)
     timings["fill"] = (time.perf_counter() - t0) * 1e3
     inst_chroma = atom_chroma(labels.astype(np.int64), len(order), feat)
     return labels, plane, source, h, np.where(vm, zs, 0).astype(np.float32), regions, attached, inst_chroma
@@ -474,28 +479,22 @@ def segment_tabletop(rgb: np.ndarray, depth_m: np.ndarray, intrinsics: CameraInt
             props[i] = propose_parts(labels_s == i, zs_s, K_s, T_sc, max_proposals, sl, regions=regions_s)
         # the instances attached to one (a handle the strict test cut off its body, or a neighbour
         # touching it) follow its whole as proposals of their own: the picker may take them as the part
+        sizes = np.bincount(labels_s.ravel())
         for i, js in attached.items():
             if i not in props:
                 continue
-            extra = []
-            offered[i] = sorted(js, key=lambda j: -int((labels_s == j).sum()))[: cfg.max_attached]
-            for j in offered[i]:
-                sl = boxes[j - 1]
-                extra.append(PartProposal((labels_s[sl] == j).copy(), (sl[0].start, sl[0].stop, sl[1].start,
-                                          sl[1].stop), labels_s.shape, "attached", f"instance {j}"))
+            offered[i] = sorted(js, key=lambda j: -int(sizes[j]))[: cfg.max_attached]
+            extra = [PartProposal.from_mask(labels_s == j, "attached", f"instance {j}") for j in offered[i]]
             # the waist of the instance with its neighbours of its colour (a glass's stem, which
             # lies in its foot when the foot came out apart)
-            kin = [j for j in js if float(np.abs(inst_chroma[i] - inst_chroma[j]).sum()) < 0.5 * cfg.chroma_edge]
+            kin = [j for j in js if same_colour(inst_chroma, i, j, cfg.same_chroma)]
             if kin:
                 union = np.isin(labels_s, [i] + kin)
                 extra += [p for p in propose_parts(union, zs_s, K_s, T_sc, max_proposals, waist_only=True)
                           if p.kind == "waist"]
-            for group in attached_groups(i, attached, inst_chroma, 0.5 * cfg.chroma_edge)[: cfg.max_attached]:
-                m = np.isin(labels_s, group)
-                vs, us = np.nonzero(m)
-                v0, v1, u0, u1 = int(vs.min()), int(vs.max()) + 1, int(us.min()), int(us.max()) + 1
-                extra.append(PartProposal(m[v0:v1, u0:u1].copy(), (v0, v1, u0, u1), labels_s.shape, "attached",
-                                          "instances " + "+".join(str(g) for g in group)))
+            for group in attached_groups(i, attached, inst_chroma, cfg.same_chroma)[: cfg.max_attached]:
+                extra.append(PartProposal.from_mask(np.isin(labels_s, group), "attached",
+                                                    "instances " + "+".join(str(g) for g in group)))
                 offered[i] = sorted(set(offered[i]) | set(group))
             props[i] = (props[i][:1] + extra + props[i][1:])[:max_proposals]
     timings["parts"] = (time.perf_counter() - t0) * 1e3
