@@ -223,6 +223,42 @@ def test_the_waist_of_a_profile_is_the_stem():
     assert _waist(h, rng.uniform(-0.03, 0.03, len(h)), 26) is None  # a straight cylinder has no waist
 
 
+def test_the_waist_core_drops_ramp_points_off_the_stem_axis():
+    from affordgrasp.segmentation.parts import _waist_core
+
+    # a stem band (heights 1-5 cm) holding the stem (3 mm half-width about w = 1 cm) and, in the same
+    # band, 40 points a sensor's edge ramps put there from the bowl's underside and the foot
+    rng = np.random.default_rng(1)
+    h = np.concatenate([rng.uniform(0, 0.01, 300), rng.uniform(0.01, 0.05, 120), rng.uniform(0.01, 0.05, 40)])
+    w = np.concatenate([rng.uniform(-0.035, 0.035, 300), rng.uniform(-0.003, 0.003, 120),
+                        rng.choice([-1, 1], 40) * rng.uniform(0.01, 0.03, 40)]) + 0.01
+    band = h >= 0.01
+    stem = np.zeros(len(h), bool)
+    stem[300:420] = True
+    core = _waist_core(band, h, w, 0.005)
+    assert iou(core, stem) == 1.0 and iou(band, stem) == 0.75
+    assert not _waist_core(band, h, w, 0.001)[300:].all()  # a narrower radius keeps less
+
+
+def test_an_elongated_neighbour_touching_at_its_end_is_attached():
+    from affordgrasp.segmentation.joining import end_attachments
+
+    L = np.zeros((60, 90), np.int32)
+    L[10:40, 5:35] = 1  # a pan
+    L[22:27, 35:80] = 2  # its handle, meeting it end on
+    z = np.full(L.shape, 0.5, np.float32)
+    ok = np.ones(L.shape, bool)
+    assert end_attachments(L, z, ok, 2.0, 0.015, 3) == [(1, 2)]
+    step = z.copy()
+    step[L == 2] = 0.47  # 3 cm nearer: a bar lying across, not attached
+    assert end_attachments(L, step, ok, 2.0, 0.015, 3) == []
+    side = np.zeros_like(L)
+    side[10:40, 5:35] = 1
+    side[40:44, 5:35] = 2  # a bar along the pan's side: touches along its length, not at its end
+    assert end_attachments(side, z, ok, 2.0, 0.015, 3) == []
+    assert end_attachments(L, z, np.zeros_like(ok), 2.0, 0.015, 3) == []  # no depth: nothing to test
+
+
 def test_proposals_of_a_flat_mask_with_no_depth():
     m = np.zeros((H, W), bool)
     m[100:110, 40:200] = True

@@ -293,3 +293,58 @@ def attached_groups(i: int, attached: dict[int, set[int]], chroma: np.ndarray, s
         if len(group) >= 2:
             out.append(sorted(group))
     return out
+
+
+def _facing(arr: np.ndarray, oy: int, ox: int) -> tuple[np.ndarray, np.ndarray]:
+    """Views of ``arr`` at each pixel and at the pixel (oy, ox) from it (oy >= 0), over the pixels
+    where both lie in the image."""
+    H, W = arr.shape[:2]
+    c0, c1 = (0, ox) if ox >= 0 else (-ox, 0)
+    return arr[:H - oy, c0:W - c1] if ox >= 0 else arr[:H - oy, c0:], \
+        arr[oy:, c1:] if ox >= 0 else arr[oy:, :W + ox]
+
+
+def end_attachments(labels: np.ndarray, z: np.ndarray, valid: np.ndarray, elongation: float, max_dz_m: float,
+                    min_contact: int, reach: int = 2) -> list[tuple[int, int]]:
+    """Pairs of instances (``labels``: (H, W) ints, 0 = none) that touch where one is elongated, at
+    its end, and depth continues across the contact (the median depth change of the facing pixel
+    pairs, ``reach`` pixels apart at most, with depth on both sides, under ``max_dz_m``, over at
+    least ``min_contact`` of them): a pan's handle that meets its pan at the rim, in a pile where
+    :func:`join_island_pairs` does not apply. Offered as part proposals, not merged: a spoon
+    whose tip touches a box passes the same test."""
+    n = int(labels.max()) + 1
+    keys, dzs, pv, pu = [], [], [], []
+    for dy, dx in ((0, 1), (1, 0), (1, 1), (1, -1)):
+        for k in range(1, reach + 1):
+            oy, ox = dy * k, dx * k
+            a, b = _facing(labels, oy, ox)
+            za, zb = _facing(z, oy, ox)
+            va, vb = _facing(valid, oy, ox)
+            sel = (a > 0) & (b > 0) & (a != b) & va & vb
+            if not sel.any():
+                continue
+            vv, uu = np.nonzero(sel)
+            lo, hi = np.minimum(a[sel], b[sel]), np.maximum(a[sel], b[sel])
+            keys.append(lo.astype(np.int64) * n + hi)
+            dzs.append(np.abs(za[sel] - zb[sel]))
+            pv.append(vv + 0.5 * oy)
+            pu.append(uu + max(0, -ox) + 0.5 * ox)
+    if not keys:
+        return []
+    key = np.concatenate(keys)
+    dz = np.concatenate(dzs)
+    v_all, u_all = np.concatenate(pv), np.concatenate(pu)
+    out = []
+    boxes = ndi.find_objects(labels)
+    for kk in np.unique(key):
+        sel = key == kk
+        if int(sel.sum()) < min_contact or float(np.median(dz[sel])) >= max_dz_m:
+            continue
+        i, j = int(kk // n), int(kk % n)
+        cv, cu = float(v_all[sel].mean()), float(u_all[sel].mean())
+        for r in (i, j):
+            sl = boxes[r - 1]
+            if sl is not None and elongated_end(labels[sl] == r, cv - sl[0].start, cu - sl[1].start, elongation):
+                out.append((i, j))
+                break
+    return out

@@ -145,6 +145,16 @@ def _waist(t: np.ndarray, values: np.ndarray, n_bins: int) -> np.ndarray | None:
     return (b >= a) & (b <= z)
 
 
+def _waist_core(waist: np.ndarray, t: np.ndarray, values: np.ndarray, r: float) -> np.ndarray:
+    """The waist's points within ``r`` of its axis in ``values`` (the axis: the median of the
+    points in the middle half of the waist along ``t``). A sensor's edge ramps and noise put points
+    of a glass's bowl underside and foot into its stem's height band, off the stem's axis."""
+    tb = t[waist]
+    mid = waist & (t >= np.percentile(tb, 25)) & (t <= np.percentile(tb, 75))
+    axis = float(np.median(values[mid])) if mid.any() else float(np.median(values[waist]))
+    return waist & (np.abs(values - axis) <= r)
+
+
 def _slabs(t: np.ndarray, breaks: list[float]) -> list[np.ndarray]:
     """Boolean selections of ``t`` between every pair of consecutive-or-not breaks (not the whole)."""
     edges = [float(t.min()) - 1.0] + sorted(breaks) + [float(t.max()) + 1.0]
@@ -302,6 +312,8 @@ def propose_parts(mask: np.ndarray, depth_m: np.ndarray, intrinsics: CameraIntri
         waist = _waist(hgt, wide, nbh)
         if waist is not None:
             cands.append((waist, "waist", "up"))
+            for r_m in (0.005, 0.008):
+                cands.append((_waist_core(waist, hgt, wide, r_m), "waist", f"core r={r_m * 1000:.0f}mm"))
     if not waist_only:
         # in the image: the thin protrusions of the silhouette (a handle, a stem whose depth the sensor
         # lost). (Slabs between the breaks of the silhouette's width along the image's "up" were tried

@@ -40,7 +40,15 @@ from scipy import ndimage as ndi
 from ..cloud import SupportPlane, estimate_support, estimate_table_height
 from ..errors import ConfigError, InputError
 from ..types import CameraIntrinsics
-from .joining import atom_chroma, attached_groups, colour_regions, join_island_pairs, merge_atoms, same_colour
+from .joining import (
+    atom_chroma,
+    attached_groups,
+    colour_regions,
+    end_attachments,
+    join_island_pairs,
+    merge_atoms,
+    same_colour,
+)
 from .parts import MAX_PROPOSALS, PartProposal, propose_parts
 
 __all__ = ["MAX_PROPOSALS", "PartProposal", "Segmentation", "SegmenterConfig", "propose_parts", "segment_tabletop"]
@@ -91,6 +99,11 @@ class SegmenterConfig:
     attach_close: float = 0.8
     attach_strict: float = 0.2
     max_attached: int = 3
+    #: two instances that touch where one is elongated, at its end, with the median depth change
+    #: across the contact under this (metres), are offered to each other as ``attached`` part
+    #: proposals too, whatever their colours (a pan's handle meeting the pan's rim in a pile;
+    #: :func:`~affordgrasp.segmentation.joining.end_attachments`; 0 = off)
+    end_attach_dz_m: float = 0.015
     #: ... but merged when the two make an island of the foreground by themselves (nothing else
     #: touches them) and have one colour, or one is elongated (principal axes ``end_elongation``
     #: to 1 or more) and they touch at its end
@@ -120,6 +133,8 @@ class SegmenterConfig:
         for name in ("attach_close", "attach_strict"):
             if not 0.0 <= float(getattr(self, name)) <= 1.0:
                 raise ConfigError(f"segmenter option {name} must be in [0, 1], got {getattr(self, name)!r}")
+        if not float(self.end_attach_dz_m) >= 0:
+            raise ConfigError(f"segmenter option end_attach_dz_m must be >= 0, got {self.end_attach_dz_m!r}")
         if not float(self.small_contact) >= 0:
             raise ConfigError(f"segmenter option small_contact must be >= 0, got {self.small_contact!r}")
         for name in ("max_attached", "colour_fill_px", "min_parts_area_px", "island_gap_px"):
@@ -416,8 +431,11 @@ def _instances(rgb: np.ndarray, z: np.ndarray, K: CameraIntrinsics, T_world_came
     lut[order] = np.arange(1, len(order) + 1, dtype=np.uint16)
     labels = lut[merged]
     attached: dict[int, set[int]] = {}
-    for a, b, *_ in loose:
-        ia, ib = int(lut[roots[a]]), int(lut[roots[b]])
+    pairs = [(int(lut[roots[a]]), int(lut[roots[b]])) for a, b, *_ in loose]
+    if cfg.end_attach_dz_m > 0:
+        pairs += end_attachments(labels, zmed, vmed, cfg.end_elongation, cfg.end_attach_dz_m,
+                                 max(3, int(round(12 * scale))))
+    for ia, ib in pairs:
         if ia and ib and ia != ib:
             attached.setdefault(ia, set()).add(ib)
             attached.setdefault(ib, set()).add(ia)
