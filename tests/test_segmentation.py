@@ -259,6 +259,25 @@ def test_an_elongated_neighbour_touching_at_its_end_is_attached():
     assert end_attachments(L, z, np.zeros_like(ok), 2.0, 0.015, 3) == []  # no depth: nothing to test
 
 
+def test_an_attached_piece_joins_the_region_of_its_colour():
+    from affordgrasp.segmentation.tabletop import _with_own_colour
+
+    labels = np.zeros((40, 40), np.int32)
+    labels[10:30, 5:25] = 1  # a kettle's body, its handle's posts (region 3) inside it
+    labels[4:10, 5:25] = 2  # the handle's bar, cut off
+    regions = np.where(labels == 1, 1, 0)
+    regions[10:14, 5:8] = 3
+    regions[10:14, 22:25] = 3
+    green, grey = (0.2, 0.6), (0.33, 0.33)
+    reg_chroma = np.array([(0, 0), grey, (0, 0), green], np.float32)
+    inst_chroma = np.array([(0, 0), grey, green], np.float32)
+    props = _with_own_colour(1, labels, regions, reg_chroma, inst_chroma, [2], [], 0.05, 3)
+    assert len(props) == 1 and props[0].kind == "attached"
+    assert np.array_equal(props[0].mask, (labels == 2) | (regions == 3))
+    other = np.array([(0, 0), grey, (0.6, 0.2)], np.float32)  # a red neighbour: no region of its colour
+    assert _with_own_colour(1, labels, regions, reg_chroma, other, [2], [], 0.05, 3) == []
+
+
 def test_proposals_of_a_flat_mask_with_no_depth():
     m = np.zeros((H, W), bool)
     m[100:110, 40:200] = True

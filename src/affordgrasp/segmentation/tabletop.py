@@ -448,6 +448,31 @@ def _instances(rgb: np.ndarray, z: np.ndarray, K: CameraIntrinsics, T_world_came
 # --------------------------------------------------------------------------
 # part proposals
 # --------------------------------------------------------------------------
+def _with_own_colour(i: int, labels: np.ndarray, regions: np.ndarray, reg_chroma: np.ndarray,
+                     inst_chroma: np.ndarray, offered: list[int], groups: list[list[int]], same: float,
+                     limit: int) -> list[PartProposal]:
+    """Proposals of instance ``i``: each attached piece (an instance of ``offered`` or one of
+    ``groups``) joined with the colour regions of ``i`` that have its colour, where those are a
+    part of ``i`` (each under 60 % of it), at most ``limit``."""
+    mask_i = labels == i
+    n_i = int(mask_i.sum())
+    ids, counts = np.unique(regions[mask_i], return_counts=True)
+    ids = ids[(ids > 0) & (counts < 0.6 * n_i) & (counts >= 8)]
+    out: list[PartProposal] = []
+    if not len(ids):
+        return out
+    for piece in [[j] for j in offered] + groups:
+        c = inst_chroma[piece].mean(axis=0)
+        near = ids[np.abs(reg_chroma[ids] - c).sum(axis=1) < same]
+        if not len(near):
+            continue
+        mask = np.isin(labels, piece) | (mask_i & np.isin(regions, near))
+        out.append(PartProposal.from_mask(mask, "attached", "+".join(str(j) for j in piece) + " with its colour"))
+        if len(out) >= limit:
+            break
+    return out
+
+
 
 def segment_tabletop(rgb: np.ndarray, depth_m: np.ndarray, intrinsics: CameraIntrinsics,
                      T_world_camera: np.ndarray | None = None, config: SegmenterConfig | None = None,
@@ -498,6 +523,7 @@ def segment_tabletop(rgb: np.ndarray, depth_m: np.ndarray, intrinsics: CameraInt
         # the instances attached to one (a handle the strict test cut off its body, or a neighbour
         # touching it) follow its whole as proposals of their own: the picker may take them as the part
         sizes = np.bincount(labels_s.ravel())
+        reg_chroma = atom_chroma(regions_s, int(regions_s.max()), _colour_features(r_s)) if attached else None
         for i, js in attached.items():
             if i not in props:
                 continue
@@ -510,10 +536,15 @@ def segment_tabletop(rgb: np.ndarray, depth_m: np.ndarray, intrinsics: CameraInt
                 union = np.isin(labels_s, [i] + kin)
                 extra += [p for p in propose_parts(union, zs_s, K_s, T_sc, max_proposals, waist_only=True)
                           if p.kind == "waist"]
-            for group in attached_groups(i, attached, inst_chroma, cfg.same_chroma)[: cfg.max_attached]:
+            groups = attached_groups(i, attached, inst_chroma, cfg.same_chroma)[: cfg.max_attached]
+            for group in groups:
                 extra.append(PartProposal.from_mask(np.isin(labels_s, group), "attached",
                                                     "instances " + "+".join(str(g) for g in group)))
                 offered[i] = sorted(set(offered[i]) | set(group))
+            # an attached piece with the colour region of the instance that continues it (a kettle's
+            # handle whose posts lie in the body's instance and whose bar came out apart)
+            extra += _with_own_colour(i, labels_s, regions_s, reg_chroma, inst_chroma, offered[i], groups,
+                                      cfg.same_chroma, cfg.max_attached)
             props[i] = (props[i][:1] + extra + props[i][1:])[:max_proposals]
     timings["parts"] = (time.perf_counter() - t0) * 1e3
     labels = _upsample(labels_s, stride, (H, W))
