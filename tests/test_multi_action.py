@@ -99,6 +99,37 @@ def test_neighbours_from_another_grounder_are_the_labels_it_can_ground():
     assert "grounder hf" in source
 
 
+def test_neighbours_from_instance_masks_skip_pieces_of_the_target():
+    from affordgrasp.types import Affordance
+
+    target = np.zeros((12, 16), bool)
+    target[2:6, 2:6] = True  # the glass's bowl, found
+    foot = np.zeros_like(target)
+    foot[7:9, 2:6] = True  # its foot, 1 px below, another instance of its category
+    far_glass = np.zeros_like(target)
+    far_glass[2:6, 12:15] = True  # another wine glass, 6 px away
+    box = np.zeros_like(target)
+    box[2:6, 7:10] = True
+
+    class _Grounder:
+        def instances(self, observation):
+            return [("wine glass", target, 0.9), ("wine glass", foot, 0.8), ("wine glass", far_glass, 0.9),
+                    ("box", box, 0.9)]
+
+    class _Pipe:
+        class config:
+            grounder = "learned"
+
+        grounder = _Grounder()
+
+    aff = Affordance("drink", "wine glass", "stem", "hold")
+    neigh, source = neighbour_masks(_Pipe(), None, None, aff, target, None, own_piece_px=4)
+    assert sorted(n["object"] for n in neigh) == ["box", "wine glass"] and source == "grounder learned instance masks"
+    assert [n["mask"] for n in neigh if n["object"] == "wine glass"][0].sum() == far_glass.sum()
+    kept = neighbour_masks(_Pipe(), None, None, aff, target, None, own_piece_px=0)[0]
+    assert len(kept) == 3  # off: the foot is a neighbour too
+
+
 # ---------------------------------------------------------------- exclusions
 def test_failed_grasp_excludes_its_neighbourhood_only():
     cfg = MultiConfig(exclude_dist_m=0.03, exclude_angle_deg=30.0)

@@ -28,7 +28,12 @@ class MultiConfig:
     pixels of where the grounder expects it (:func:`rank_hiders`). doubt_below: after a failed
     grasp of a target the learned grounder found with a confidence below this (or seen mostly as
     another category), the largest perceived object within ``hider_near_px`` of it is moved before
-    the next look (:func:`rank_adjacent`; 0 = off).
+    the next look (:func:`rank_adjacent`; 0 = off). own_piece_px: with a grounder's own instance
+    segmentation (the learned one), an instance of the target's own category within this many
+    pixels of the target's mask is taken for a piece of the target (a wine glass's foot cut off at
+    a depth step), not a neighbour to move (0 = off). On development seeds (clutter, ``--max-actions
+    3``: cup, spoon and wine glass 50-79, cup and wine glass 80-179; 290 episodes) it changed the
+    neighbour moved in one episode and no outcome.
     """
 
     exclude_dist_m: float = 0.03
@@ -38,6 +43,7 @@ class MultiConfig:
     reach_m: float = 0.09
     hider_near_px: float = 40.0
     doubt_below: float = 0.0
+    own_piece_px: int = 4
 
 
 def check_max_actions(value: Any) -> int:
@@ -194,15 +200,20 @@ def _world_points(obs: Observation, mask: np.ndarray, voxel_m: float = 0.01) -> 
 
 
 def neighbour_masks(pipe, obs: Observation, visible, affordance: Affordance | None, target_mask: np.ndarray,
-                    grounding_context: dict | None) -> tuple[list[dict], str]:
+                    grounding_context: dict | None, own_piece_px: int = 0) -> tuple[list[dict], str]:
     """The objects in view other than the target, each ``{object, instance, mask}``, and where their
     masks came from. Oracle grounder: the renderer's instance masks; a grounder with an instance
-    segmentation of its own (``instances(obs)``: the learned grounder) its instances; any other
-    grounder: each other label grounded with it (labels it cannot ground are left out). A mask
-    that is mostly the target's is no neighbour; the others lose the target's pixels."""
+    segmentation of its own (``instances(obs)``: the learned grounder) its instances, less those of
+    the target's own category within ``own_piece_px`` pixels of the target (pieces of it;
+    0 keeps them); any other grounder: each other label grounded with it (labels it cannot ground
+    are left out). A mask that is mostly the target's is no neighbour; the others lose the
+    target's pixels."""
+    from scipy import ndimage
+
     from ..labels import normalise_label
 
     target_mask = np.asarray(target_mask, bool)
+    want = normalise_label(affordance.object) if affordance else None
     out: list[dict] = []
 
     def add(label, inst, mask):
@@ -218,10 +229,15 @@ def neighbour_masks(pipe, obs: Observation, visible, affordance: Affordance | No
         return out, "oracle instance masks (simulator ground truth)"
     instances = getattr(pipe.grounder, "instances", None)
     if callable(instances):  # a grounder with an instance segmentation of its own (learned)
+        near_target = None
+        if own_piece_px > 0 and want is not None and target_mask.any():
+            near_target = ndimage.binary_dilation(target_mask, np.ones((3, 3), bool), iterations=int(own_piece_px))
         for label, mask, _confidence in instances(obs):
+            own = near_target is not None and normalise_label(label) == want
+            if own and (np.asarray(mask, bool) & near_target).any():
+                continue  # a piece of the target itself
             add(label, None, mask)
         return out, f"grounder {pipe.config.grounder} instance masks"
-    want = normalise_label(affordance.object) if affordance else None
     for label in visible or ():
         if normalise_label(label) == want:
             continue
@@ -265,7 +281,8 @@ def choose_blocker(scene, pipe, obs: Observation, instruction: str, visible, pla
     g = plan.grounding
     if g is None or obs.T_world_camera is None:
         return [], "no grounding of the target"
-    neigh, source = neighbour_masks(pipe, obs, visible, plan.affordance, g.object_mask, grounding_context)
+    neigh, source = neighbour_masks(pipe, obs, visible, plan.affordance, g.object_mask, grounding_context,
+                                    cfg.own_piece_px)
     part_w = _world_points(obs, g.part_mask, 0.005)
     obj_w = _world_points(obs, g.object_mask, 0.005)
     for c in neigh:

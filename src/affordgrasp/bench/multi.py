@@ -265,7 +265,8 @@ class _Loop:
         if not callable(instances) or g is None:
             return False
         t0 = time.perf_counter()
-        neigh, source = neighbour_masks(self.pipe, obs, visible, result.affordance, g.object_mask, ctx)
+        neigh, source = neighbour_masks(self.pipe, obs, visible, result.affordance, g.object_mask, ctx,
+                                        self.cfg.own_piece_px)
         ranked = rank_adjacent(neigh, g.object_mask, self.cfg.hider_near_px)
         ms_choice = self.t("blocker", t0)
         doc = {"source": source, "doubt": doubt,
