@@ -152,19 +152,21 @@ def test_a_detection_is_doubtful_below_the_confidence_or_seen_as_another_categor
 
 @pytest.mark.slow
 def test_perceived_tier_episode_removes_a_perceived_neighbour_then_grasps():
-    """Spoon in clutter, development seed 201, realsense, learned grounder: the spoon's handle has no
-    reachable grasp at first; the loop moves a neighbour from the grounder's own instance masks
-    (before, grounding each label as its own part found no neighbour and the episode ended), the
-    reasoner's labels are the perceived ones, and the next look grasps the spoon."""
+    """Wine glass in clutter, development seed 200, realsense, learned grounder: the glass's stem has no
+    reachable grasp at first; the loop moves a neighbour (the bowl) chosen from the grounder's own
+    instance masks (before, grounding each label as its own part found no neighbour and the episode
+    ended), the reasoner's labels are the perceived ones, and the next look grasps the glass. (With the
+    grounder trained on 2,000 scenes this was spoon seed 201; the 4,000-scene weights grasp it
+    another way.)"""
     from affordgrasp.bench.episode import run_episode
     from affordgrasp.bench.spec import EpisodeSpec
 
-    spec = EpisodeSpec("ours", "clutter", "spoon", 201, backends={"reasoner": "knowledge", "grounder": "learned",
+    spec = EpisodeSpec("ours", "clutter", "wine glass", 200, backends={"reasoner": "knowledge", "grounder": "learned",
                        "grasp": "antipodal"}, sensor="realsense", max_actions=3)
     r = run_episode(spec)
     assert r.get("traceback") is None, r.get("traceback")
     assert r["candidates_source"] == "perceived" and "candidates_simulator" in r
     first = r["actions"][0]
     assert first["kind"] == "remove_blocker" and first["blocker"]["source"] == "grounder learned instance masks"
-    assert first["blocker"]["ranked"] and first["object"] != "spoon"
+    assert first["blocker"]["ranked"] and first["object"] != "wine glass" and first["success"]
     assert r["success"] and r["actions"][-1]["kind"] == "grasp_target"
