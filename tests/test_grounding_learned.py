@@ -234,6 +234,15 @@ def test_tiny_training_writes_a_loadable_checkpoint_and_resumes(tmp_path):
         T.train(data, tmp_path / "fresh", cfg, resume=True, progress=False)
 
 
+@pytest.mark.parametrize("widths", ["8,24,40,64", "8,24,x,64,96", "8,24,0,64,96"])
+def test_train_grounder_refuses_bad_widths_before_rendering(tmp_path, widths, capsys):
+    from affordgrasp.cli import main
+
+    assert main(["train-grounder", "--scenes", "1", "--widths", widths, "--out", str(tmp_path / "run")]) == 2
+    assert "--widths must be 5 positive integers" in capsys.readouterr().err
+    assert not (tmp_path / "run").exists()
+
+
 def test_bad_checkpoint_is_a_one_line_input_error(tmp_path):
     bad = tmp_path / "bad.pt"
     bad.write_bytes(b"not a checkpoint at all\n" * 10)

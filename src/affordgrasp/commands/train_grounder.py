@@ -24,6 +24,9 @@ def add_arguments(parser) -> None:
     parser.add_argument("--lr", type=float, default=3e-3, help="peak learning rate (one-cycle schedule)")
     parser.add_argument("--width", type=int, default=640, help="rendered frame width (pixels)")
     parser.add_argument("--height", type=int, default=480, help="rendered frame height (pixels)")
+    parser.add_argument("--widths", default="8,24,40,64,96",
+                        help="the network's channel widths at strides 1, 2, 4, 8 and 16, comma-separated "
+                             "(the shipped model's by default)")
     parser.add_argument("--threads", type=int, default=1, help="torch threads for training")
     parser.add_argument("--resume", action="store_true", help="continue from OUT/last.pt")
     parser.add_argument("--no-progress", action="store_true", help="no progress bars")
@@ -45,6 +48,12 @@ def run(args) -> int:
         raise InputError(f"--val-scenes must be >= 0, got {args.val_scenes}")
     if not args.lr > 0:
         raise InputError(f"--lr must be > 0, got {args.lr}")
+    try:
+        widths = tuple(int(w) for w in str(args.widths).split(","))
+    except ValueError:
+        widths = ()
+    if len(widths) != 5 or min(widths) < 1:
+        raise InputError(f"--widths must be 5 positive integers, comma-separated, got {args.widths!r}")
     out = Path(args.out)
     data_dir = Path(args.data) if args.data else out / "data"
     progress = not args.no_progress
@@ -56,7 +65,7 @@ def run(args) -> int:
                                              args.width, args.height))
     render_s = time.perf_counter() - t0
     data = T.load_shards(shards)
-    cfg = T.TrainConfig(epochs=args.epochs, batch=args.batch, lr=args.lr, threads=args.threads)
+    cfg = T.TrainConfig(epochs=args.epochs, batch=args.batch, lr=args.lr, threads=args.threads, widths=widths)
     meta = {"command": "affordgrasp " + " ".join(sys.argv[1:]) if sys.argv[1:] else "affordgrasp train-grounder",
             "train_seeds": [T.TRAIN_SEED_MIN, T.TRAIN_SEED_MIN + args.scenes - 1],
             "val_seeds": [T.VAL_SEED_MIN, T.VAL_SEED_MIN + args.val_scenes - 1] if args.val_scenes else None,
