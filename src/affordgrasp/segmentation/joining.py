@@ -299,9 +299,9 @@ def _facing(arr: np.ndarray, oy: int, ox: int) -> tuple[np.ndarray, np.ndarray]:
     """Views of ``arr`` at each pixel and at the pixel (oy, ox) from it (oy >= 0), over the pixels
     where both lie in the image."""
     H, W = arr.shape[:2]
-    c0, c1 = (0, ox) if ox >= 0 else (-ox, 0)
-    return arr[:H - oy, c0:W - c1] if ox >= 0 else arr[:H - oy, c0:], \
-        arr[oy:, c1:] if ox >= 0 else arr[oy:, :W + ox]
+    a0, b0 = (0, ox) if ox >= 0 else (-ox, 0)  # first columns of the pixels and of their partners
+    w = W - abs(ox)
+    return arr[:H - oy, a0:a0 + w], arr[oy:, b0:b0 + w]
 
 
 def end_attachments(labels: np.ndarray, z: np.ndarray, valid: np.ndarray, elongation: float, max_dz_m: float,
@@ -328,7 +328,7 @@ def end_attachments(labels: np.ndarray, z: np.ndarray, valid: np.ndarray, elonga
             keys.append(lo.astype(np.int64) * n + hi)
             dzs.append(np.abs(za[sel] - zb[sel]))
             pv.append(vv + 0.5 * oy)
-            pu.append(uu + max(0, -ox) + 0.5 * ox)
+            pu.append(uu + max(0, -ox) + 0.5 * ox)  # the view of the pixels starts at column max(0, -ox)
     if not keys:
         return []
     key = np.concatenate(keys)

@@ -448,6 +448,7 @@ def _instances(rgb: np.ndarray, z: np.ndarray, K: CameraIntrinsics, T_world_came
 # --------------------------------------------------------------------------
 # part proposals
 # --------------------------------------------------------------------------
+
 def _with_own_colour(i: int, labels: np.ndarray, regions: np.ndarray, reg_chroma: np.ndarray,
                      inst_chroma: np.ndarray, offered: list[int], groups: list[list[int]], same: float,
                      limit: int) -> list[PartProposal]:
@@ -471,7 +472,6 @@ def _with_own_colour(i: int, labels: np.ndarray, regions: np.ndarray, reg_chroma
         if len(out) >= limit:
             break
     return out
-
 
 
 def segment_tabletop(rgb: np.ndarray, depth_m: np.ndarray, intrinsics: CameraIntrinsics,
