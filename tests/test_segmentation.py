@@ -257,6 +257,14 @@ def test_an_elongated_neighbour_touching_at_its_end_is_attached():
     side[40:44, 5:35] = 2  # a bar along the pan's side: touches along its length, not at its end
     assert end_attachments(side, z, ok, 2.0, 0.015, 3) == []
     assert end_attachments(L, z, np.zeros_like(ok), 2.0, 0.015, 3) == []  # no depth: nothing to test
+    # no depth at the contact (a scissors' thin dark rings): two pieces that both lie flat pass
+    lost = ok.copy()
+    lost[20:29, 33:38] = False
+    flat = np.where(L > 0, 0.01, np.nan).astype(np.float32)
+    assert end_attachments(L, z, lost, 2.0, 0.015, 3, heights=flat) == [(1, 2)]
+    tall = np.where(L == 1, 0.08, flat).astype(np.float32)
+    assert end_attachments(L, z, lost, 2.0, 0.015, 3, heights=tall) == []
+    assert end_attachments(L, z, lost, 2.0, 0.015, 3) == []
 
 
 def test_an_attached_piece_joins_the_region_of_its_colour():

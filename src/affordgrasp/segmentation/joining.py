@@ -305,42 +305,63 @@ def _facing(arr: np.ndarray, oy: int, ox: int) -> tuple[np.ndarray, np.ndarray]:
 
 
 def end_attachments(labels: np.ndarray, z: np.ndarray, valid: np.ndarray, elongation: float, max_dz_m: float,
-                    min_contact: int, reach: int = 2) -> list[tuple[int, int]]:
+                    min_contact: int, reach: int = 2, heights: np.ndarray | None = None,
+                    flat_m: float = 0.03) -> list[tuple[int, int]]:
     """Pairs of instances (``labels``: (H, W) ints, 0 = none) that touch where one is elongated, at
     its end, and depth continues across the contact (the median depth change of the facing pixel
     pairs, ``reach`` pixels apart at most, with depth on both sides, under ``max_dz_m``, over at
     least ``min_contact`` of them): a pan's handle that meets its pan at the rim, in a pile where
-    :func:`join_island_pairs` does not apply. Offered as part proposals, not merged: a spoon
-    whose tip touches a box passes the same test."""
+    :func:`join_island_pairs` does not apply. Where the contact has too little depth to test (thin
+    dark parts a sensor loses: a scissors' rings against its blades), two instances that both lie
+    flat (``heights``, metres above the table, at most ``flat_m`` at their 95th percentile) pass
+    instead. Offered as part proposals, not merged: a spoon whose tip touches a box passes the
+    same test."""
     n = int(labels.max()) + 1
-    keys, dzs, pv, pu = [], [], [], []
+    keys, dzs, known, pv, pu = [], [], [], [], []
     for dy, dx in ((0, 1), (1, 0), (1, 1), (1, -1)):
         for k in range(1, reach + 1):
             oy, ox = dy * k, dx * k
             a, b = _facing(labels, oy, ox)
             za, zb = _facing(z, oy, ox)
             va, vb = _facing(valid, oy, ox)
-            sel = (a > 0) & (b > 0) & (a != b) & va & vb
+            sel = (a > 0) & (b > 0) & (a != b)
             if not sel.any():
                 continue
             vv, uu = np.nonzero(sel)
             lo, hi = np.minimum(a[sel], b[sel]), np.maximum(a[sel], b[sel])
             keys.append(lo.astype(np.int64) * n + hi)
             dzs.append(np.abs(za[sel] - zb[sel]))
+            known.append(va[sel] & vb[sel])
             pv.append(vv + 0.5 * oy)
             pu.append(uu + max(0, -ox) + 0.5 * ox)  # the view of the pixels starts at column max(0, -ox)
     if not keys:
         return []
     key = np.concatenate(keys)
     dz = np.concatenate(dzs)
+    ok = np.concatenate(known)
     v_all, u_all = np.concatenate(pv), np.concatenate(pu)
     out = []
     boxes = ndi.find_objects(labels)
+    flat: dict[int, bool] = {}
+
+    def lies_flat(r: int) -> bool:
+        if r not in flat:
+            sl = boxes[r - 1]
+            hs = heights[sl][(labels[sl] == r) & np.isfinite(heights[sl])] if heights is not None else []
+            flat[r] = bool(len(hs)) and float(np.percentile(hs, 95)) <= flat_m
+        return flat[r]
+
     for kk in np.unique(key):
         sel = key == kk
-        if int(sel.sum()) < min_contact or float(np.median(dz[sel])) >= max_dz_m:
+        if int(sel.sum()) < min_contact:
             continue
         i, j = int(kk // n), int(kk % n)
+        tested = sel & ok
+        if int(tested.sum()) >= min_contact:
+            if float(np.median(dz[tested])) >= max_dz_m:
+                continue
+        elif heights is None or not (lies_flat(i) and lies_flat(j)):
+            continue
         cv, cu = float(v_all[sel].mean()), float(u_all[sel].mean())
         for r in (i, j):
             sl = boxes[r - 1]

@@ -434,7 +434,7 @@ def _instances(rgb: np.ndarray, z: np.ndarray, K: CameraIntrinsics, T_world_came
     pairs = [(int(lut[roots[a]]), int(lut[roots[b]])) for a, b, *_ in loose]
     if cfg.end_attach_dz_m > 0:
         pairs += end_attachments(labels, zmed, vmed, cfg.end_elongation, cfg.end_attach_dz_m,
-                                 max(3, int(round(12 * scale))))
+                                 max(3, int(round(12 * scale))), heights=h, flat_m=cfg.island_gap_flat_m)
     for ia, ib in pairs:
         if ia and ib and ia != ib:
             attached.setdefault(ia, set()).add(ib)
