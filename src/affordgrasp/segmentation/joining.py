@@ -337,9 +337,11 @@ def end_attachments(labels: np.ndarray, z: np.ndarray, valid: np.ndarray, elonga
     if not keys:
         return []
     key = np.concatenate(keys)
-    dz = np.concatenate(dzs)
-    ok = np.concatenate(known)
-    v_all, u_all = np.concatenate(pv), np.concatenate(pu)
+    order = np.argsort(key, kind="stable")  # the facing pairs grouped by instance pair
+    key = key[order]
+    dz = np.concatenate(dzs)[order]
+    ok = np.concatenate(known)[order]
+    v_all, u_all = np.concatenate(pv)[order], np.concatenate(pu)[order]
     out = []
     boxes = ndi.find_objects(labels)
     flat: dict[int, bool] = {}
@@ -351,18 +353,19 @@ def end_attachments(labels: np.ndarray, z: np.ndarray, valid: np.ndarray, elonga
             flat[r] = bool(len(hs)) and float(np.percentile(hs, 95)) <= flat_m
         return flat[r]
 
-    for kk in np.unique(key):
-        sel = key == kk
-        if int(sel.sum()) < min_contact:
+    uk, start = np.unique(key, return_index=True)
+    stop = np.append(start[1:], len(key))
+    for kk, s0, s1 in zip(uk, start, stop):
+        if s1 - s0 < min_contact:
             continue
         i, j = int(kk // n), int(kk % n)
-        tested = sel & ok
+        tested = ok[s0:s1]
         if int(tested.sum()) >= min_contact:
-            if float(np.median(dz[tested])) >= max_dz_m:
+            if float(np.median(dz[s0:s1][tested])) >= max_dz_m:
                 continue
         elif heights is None or not (lies_flat(i) and lies_flat(j)):
             continue
-        cv, cu = float(v_all[sel].mean()), float(u_all[sel].mean())
+        cv, cu = float(v_all[s0:s1].mean()), float(u_all[s0:s1].mean())
         for r in (i, j):
             sl = boxes[r - 1]
             if sl is not None and elongated_end(labels[sl] == r, cv - sl[0].start, cu - sl[1].start, elongation):
