@@ -295,15 +295,6 @@ def attached_groups(i: int, attached: dict[int, set[int]], chroma: np.ndarray, s
     return out
 
 
-def _facing(arr: np.ndarray, oy: int, ox: int) -> tuple[np.ndarray, np.ndarray]:
-    """Views of ``arr`` at each pixel and at the pixel (oy, ox) from it (oy >= 0), over the pixels
-    where both lie in the image."""
-    H, W = arr.shape[:2]
-    a0, b0 = (0, ox) if ox >= 0 else (-ox, 0)  # first columns of the pixels and of their partners
-    w = W - abs(ox)
-    return arr[:H - oy, a0:a0 + w], arr[oy:, b0:b0 + w]
-
-
 def end_attachments(labels: np.ndarray, z: np.ndarray, valid: np.ndarray, elongation: float, max_dz_m: float,
                     min_contact: int, reach: int = 2, heights: np.ndarray | None = None,
                     flat_m: float = 0.03) -> list[tuple[int, int]]:
@@ -317,23 +308,29 @@ def end_attachments(labels: np.ndarray, z: np.ndarray, valid: np.ndarray, elonga
     instead. Offered as part proposals, not merged: a spoon whose tip touches a box passes the
     same test."""
     n = int(labels.max()) + 1
+    H, W = labels.shape
+    # only pixels with another instance within ``reach`` can face one
+    size = 2 * reach + 1
+    lab_hi = ndi.maximum_filter(labels, size=size, mode="nearest")
+    lab_lo = ndi.minimum_filter(np.where(labels > 0, labels, n), size=size, mode="nearest")
+    bv, bu = np.nonzero((labels > 0) & ((lab_hi != labels) | (lab_lo != labels)))
+    la, za, va = labels[bv, bu], z[bv, bu], valid[bv, bu]
     keys, dzs, known, pv, pu = [], [], [], [], []
     for dy, dx in ((0, 1), (1, 0), (1, 1), (1, -1)):
         for k in range(1, reach + 1):
-            oy, ox = dy * k, dx * k
-            a, b = _facing(labels, oy, ox)
-            za, zb = _facing(z, oy, ox)
-            va, vb = _facing(valid, oy, ox)
-            sel = (a > 0) & (b > 0) & (a != b)
+            v2, u2 = bv + dy * k, bu + dx * k
+            inb = (v2 < H) & (u2 >= 0) & (u2 < W)
+            v2, u2 = np.minimum(v2, H - 1), np.clip(u2, 0, W - 1)
+            lb = labels[v2, u2]
+            sel = inb & (lb > 0) & (lb != la)
             if not sel.any():
                 continue
-            vv, uu = np.nonzero(sel)
-            lo, hi = np.minimum(a[sel], b[sel]), np.maximum(a[sel], b[sel])
-            keys.append(lo.astype(np.int64) * n + hi)
-            dzs.append(np.abs(za[sel] - zb[sel]))
-            known.append(va[sel] & vb[sel])
-            pv.append(vv + 0.5 * oy)
-            pu.append(uu + max(0, -ox) + 0.5 * ox)  # the view of the pixels starts at column max(0, -ox)
+            a, b = la[sel], lb[sel]
+            keys.append(np.minimum(a, b).astype(np.int64) * n + np.maximum(a, b))
+            dzs.append(np.abs(za[sel] - z[v2[sel], u2[sel]]))
+            known.append(va[sel] & valid[v2[sel], u2[sel]])
+            pv.append(bv[sel] + 0.5 * dy * k)
+            pu.append(bu[sel] + 0.5 * dx * k)
     if not keys:
         return []
     key = np.concatenate(keys)
