@@ -252,12 +252,9 @@ class PartContactSelectorConfig:
     uncertain_as_other: bool = False
 
     def __post_init__(self) -> None:
-        if not 0.0 <= float(self.confident_min_prob) <= 1.0:
-            raise InputError(f"ours selector: confident_min_prob must be in [0, 1], got {self.confident_min_prob}")
-        if not 0.0 <= float(self.confident_rel) <= 1.0:
-            raise InputError(f"ours selector: confident_rel must be in [0, 1], got {self.confident_rel}")
-        if not 0.0 <= float(self.confident_min_share) <= 1.0:
-            raise InputError(f"ours selector: confident_min_share must be in [0, 1], got {self.confident_min_share}")
+        for name in ("confident_min_prob", "confident_rel", "confident_min_share"):
+            if not 0.0 <= float(getattr(self, name)) <= 1.0:
+                raise InputError(f"ours selector: {name} must be in [0, 1], got {getattr(self, name)}")
         if int(self.confident_min_points) < 1:
             raise InputError(f"ours selector: confident_min_points must be >= 1, got {self.confident_min_points}")
 

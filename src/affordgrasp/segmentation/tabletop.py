@@ -442,7 +442,10 @@ def _instances(rgb: np.ndarray, z: np.ndarray, K: CameraIntrinsics, T_world_came
     regions = colour_regions(np.where(labels > 0, atoms, 0), labels, n_atoms, feat, cfg.same_chroma)
     timings["fill"] = (time.perf_counter() - t0) * 1e3
     inst_chroma = atom_chroma(labels.astype(np.int64), len(order), feat)
-    return labels, plane, source, h, np.where(vm, zs, 0).astype(np.float32), regions, attached, inst_chroma
+    # the colour regions' mean chromaticities (for an attached piece's regions of its colour)
+    reg_chroma = atom_chroma(regions, int(regions.max()), feat) if attached else None
+    return (labels, plane, source, h, np.where(vm, zs, 0).astype(np.float32), regions, attached, inst_chroma,
+            reg_chroma)
 
 
 # --------------------------------------------------------------------------
@@ -501,7 +504,7 @@ def segment_tabletop(rgb: np.ndarray, depth_m: np.ndarray, intrinsics: CameraInt
     K = intrinsics
     K_s = CameraIntrinsics(z_s.shape[1], z_s.shape[0], K.fx / stride, K.fy / stride,
                            (K.cx + 0.5) / stride - 0.5, (K.cy + 0.5) / stride - 0.5) if stride > 1 else K
-    labels_s, plane, source, h_s, zs_s, regions_s, attached, inst_chroma = _instances(
+    labels_s, plane, source, h_s, zs_s, regions_s, attached, inst_chroma, reg_chroma = _instances(
         r_s, z_s, K_s, T_world_camera, cfg, timings)
     t0 = time.perf_counter()
     props: dict[int, list[PartProposal]] = {}
@@ -523,7 +526,6 @@ def segment_tabletop(rgb: np.ndarray, depth_m: np.ndarray, intrinsics: CameraInt
         # the instances attached to one (a handle the strict test cut off its body, or a neighbour
         # touching it) follow its whole as proposals of their own: the picker may take them as the part
         sizes = np.bincount(labels_s.ravel())
-        reg_chroma = atom_chroma(regions_s, int(regions_s.max()), _colour_features(r_s)) if attached else None
         for i, js in attached.items():
             if i not in props:
                 continue
