@@ -260,6 +260,31 @@ def test_bad_checkpoint_is_a_one_line_input_error(tmp_path):
                  "--settings", "single", "--weights", str(bad), "--no-progress"]) == 2
 
 
+def test_part_edges_mark_where_two_parts_meet_not_the_background_border():
+    y = torch.tensor([[[0, 0, 0, 0, 0],
+                       [0, 1, 1, 2, 0],
+                       [0, 1, 1, 2, 0],
+                       [0, 0, 0, 0, 0]]])
+    edge = T.part_edges(y)[0]
+    assert edge.tolist() == [[False] * 5,
+                             [False, False, True, True, False],
+                             [False, False, True, True, False],
+                             [False] * 5]
+    assert not T.part_edges(torch.tensor([[[0, 3, 3], [0, 3, 3]]])).any()  # one part against background only
+
+
+@pytest.mark.slow
+def test_part_edge_weight_trains_and_is_recorded(tmp_path):
+    data = _tiny_data()
+    cfg = T.TrainConfig(epochs=1, batch=2, crop=(16, 16), widths=TINY, part_edge_weight=4.0)
+    out = T.train(data, tmp_path, cfg, progress=False)
+    assert np.isfinite(out["history"][0]["loss"]) and out["config"]["part_edge_weight"] == 4.0
+    from affordgrasp.cli import main
+
+    assert main(["train-grounder", "--scenes", "1", "--part-edge-weight", "0", "--out", str(tmp_path / "r")]) == 2
+    assert not (tmp_path / "r").exists()
+
+
 def test_class_weights_downweight_frequent_classes():
     labels = np.zeros((1, 10, 10), dtype=np.uint8)
     labels[0, :2, :2] = 5

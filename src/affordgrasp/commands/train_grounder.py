@@ -27,6 +27,8 @@ def add_arguments(parser) -> None:
     parser.add_argument("--widths", default="8,24,40,64,96",
                         help="the network's channel widths at strides 1, 2, 4, 8 and 16, comma-separated "
                              "(the shipped model's by default)")
+    parser.add_argument("--part-edge-weight", type=float, default=1.0,
+                        help="loss weight of the pixels where two parts meet (1 = plain weighted cross-entropy)")
     parser.add_argument("--threads", type=int, default=1, help="torch threads for training")
     parser.add_argument("--resume", action="store_true", help="continue from OUT/last.pt")
     parser.add_argument("--no-progress", action="store_true", help="no progress bars")
@@ -48,6 +50,8 @@ def run(args) -> int:
         raise InputError(f"--val-scenes must be >= 0, got {args.val_scenes}")
     if not args.lr > 0:
         raise InputError(f"--lr must be > 0, got {args.lr}")
+    if not args.part_edge_weight > 0:
+        raise InputError(f"--part-edge-weight must be > 0, got {args.part_edge_weight}")
     try:
         widths = tuple(int(w) for w in str(args.widths).split(","))
     except ValueError:
@@ -65,7 +69,8 @@ def run(args) -> int:
                                              args.width, args.height))
     render_s = time.perf_counter() - t0
     data = T.load_shards(shards)
-    cfg = T.TrainConfig(epochs=args.epochs, batch=args.batch, lr=args.lr, threads=args.threads, widths=widths)
+    cfg = T.TrainConfig(epochs=args.epochs, batch=args.batch, lr=args.lr, threads=args.threads, widths=widths,
+                        part_edge_weight=args.part_edge_weight)
     meta = {"command": "affordgrasp " + " ".join(sys.argv[1:]) if sys.argv[1:] else "affordgrasp train-grounder",
             "train_seeds": [T.TRAIN_SEED_MIN, T.TRAIN_SEED_MIN + args.scenes - 1],
             "val_seeds": [T.VAL_SEED_MIN, T.VAL_SEED_MIN + args.val_scenes - 1] if args.val_scenes else None,

@@ -174,6 +174,11 @@ class TrainConfig:
     widths: tuple[int, ...] = (8, 24, 40, 64, 96)
     threads: int = 1
     seed: int = 0
+    #: the loss of a pixel where two parts (non-background classes) meet - one of its 8 neighbours has
+    #: another non-background label - counts this many times (1 = plain weighted cross-entropy): a
+    #: thin part's junctions with the next part (a stem's with the foot and the bowl) are few pixels
+    #: among many
+    part_edge_weight: float = 1.0
 
 
 def class_weights(labels: np.ndarray) -> np.ndarray:
@@ -186,6 +191,24 @@ def class_weights(labels: np.ndarray) -> np.ndarray:
     w = np.ones(n)
     w[seen] = np.clip((freq[seen] / med) ** -0.5, 0.1, 10.0)
     return w.astype(np.float32)
+
+
+def part_edges(labels):
+    """(B, H, W) bool torch tensor: pixels of a non-background class with an 8-neighbour of another
+    non-background class (labels: (B, H, W) int64 torch tensor; 0 = background)."""
+    import torch
+
+    y = labels
+    pad = torch.nn.functional.pad(y, (1, 1, 1, 1), value=0)
+    H, W = y.shape[-2:]
+    edge = torch.zeros_like(y, dtype=torch.bool)
+    for dy in (0, 1, 2):
+        for dx in (0, 1, 2):
+            if dy == 1 and dx == 1:
+                continue
+            nb = pad[:, dy:dy + H, dx:dx + W]
+            edge |= (nb != y) & (nb > 0)
+    return edge & (y > 0)
 
 
 class Batches:
@@ -283,7 +306,16 @@ def train(data: dict[str, np.ndarray], out_dir, cfg: TrainConfig, val: dict[str,
             sched = torch.optim.lr_scheduler.OneCycleLR(opt, max_lr=cfg.lr, total_steps=(cfg.epochs - start) * steps,
                                                         pct_start=0.15)
     weights = torch.from_numpy(class_weights(data["label"]))
-    loss_fn = torch.nn.CrossEntropyLoss(weight=weights)
+    edge_w = float(cfg.part_edge_weight)
+    if edge_w == 1.0:
+        loss_fn = torch.nn.CrossEntropyLoss(weight=weights)
+    else:
+        per_pixel = torch.nn.CrossEntropyLoss(weight=weights, reduction="none")
+
+        def loss_fn(logits, y):
+            # the weighted mean as CrossEntropyLoss takes it, with the part junctions' pixels counted edge_w times
+            pw = 1.0 + (edge_w - 1.0) * part_edges(y).float()
+            return (per_pixel(logits, y) * pw).sum() / (weights[y] * pw).sum()
     t_start = time.perf_counter() - sum(h.get("seconds", 0.0) for h in history)
     for epoch in range(start, cfg.epochs):
         rng = np.random.default_rng([cfg.seed, epoch])
