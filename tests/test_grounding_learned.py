@@ -37,7 +37,7 @@ class _FixedNet:
 def _grounder(labels: np.ndarray, **options) -> L.LearnedGrounder:
     g = L.LearnedGrounder.__new__(L.LearnedGrounder)
     g.net, g.checkpoint, g.weights = _FixedNet(labels), {}, "test"
-    g.downsample, g.threads, g._cache = 2, None, None
+    g.downsample, g.threads, g._cache, g._part_prior = 2, None, None, None
     g.config = L.LearnedGrounderConfig(**options)
     return g
 
@@ -218,9 +218,11 @@ def test_tiny_training_writes_a_loadable_checkpoint_and_resumes(tmp_path):
     cfg = T.TrainConfig(epochs=1, batch=2, crop=(16, 16), widths=TINY)
     out = T.train(data, tmp_path, cfg, val=data, progress=False, meta={"command": "test"})
     assert len(out["history"]) == 1 and np.isfinite(out["history"][0]["loss"])
+    assert len(out["class_weights"]) == len(CLASSES)
     assert 0.0 <= out["history"][0]["val"]["pixel_accuracy"] <= 1.0
     net, doc = L.load_network(tmp_path / "model.pt")
     assert tuple(net.widths) == TINY and doc["meta"]["command"] == "test"
+    assert doc["meta"]["class_weights"] == out["class_weights"]  # the part prior can undo the weighting
     g = L.LearnedGrounder(tmp_path / "model.pt", threads=1)
     probs, depth_w, _ = g.probabilities(_obs())
     assert probs.shape == (24, 32, len(CLASSES)) and np.allclose(probs.sum(-1), 1.0, atol=1e-4)
@@ -283,6 +285,39 @@ def test_part_edge_weight_trains_and_is_recorded(tmp_path):
 
     assert main(["train-grounder", "--scenes", "1", "--part-edge-weight", "0", "--out", str(tmp_path / "r")]) == 2
     assert not (tmp_path / "r").exists()
+
+
+def test_part_prior_undoes_the_class_weighting_where_two_parts_are_close_calls():
+    """A handle the network prefers to the body by a small margin (logit 20 against 19.5) is the part
+    without the prior; with the handle weighted 4 times the body in training and power 1 the body
+    wins those pixels; with equal weights the prior changes nothing."""
+    lab, depth = _cup_scene()
+    g = _grounder(lab)
+    handle, body = CLASS_INDEX[("cup", "handle")], CLASS_INDEX[("cup", "body")]
+    g.net.logits[0, body][torch.from_numpy(lab == handle)] = 19.5
+    obs, aff = _obs(depth=depth), Affordance("drink", "cup", "handle", "grasp")
+    plain = g.ground(obs, aff).part_mask
+    assert plain.sum() > 0
+    w = np.ones(len(CLASSES))
+    g._part_prior = w ** -1.0
+    assert np.array_equal(g.ground(obs, aff).part_mask, plain)
+    w[handle] = 4.0
+    g._part_prior = w ** -1.0
+    assert g.ground(obs, aff).part_mask.sum() == 0
+
+
+def test_part_prior_needs_weights_that_record_their_class_weights(tmp_path):
+    net = L.build_network(TINY)
+    L.save_checkpoint(tmp_path / "plain.pt", net, {"command": "test"})
+    with pytest.raises(InputError) as e:
+        L.LearnedGrounder(tmp_path / "plain.pt", part_prior_power=0.5)
+    assert "class weights" in str(e.value) and "\n" not in str(e.value)
+    assert L.LearnedGrounder(tmp_path / "plain.pt")._part_prior is None  # off: any checkpoint
+    L.save_checkpoint(tmp_path / "cw.pt", net, {"class_weights": [2.0] * len(CLASSES)})
+    g = L.LearnedGrounder(tmp_path / "cw.pt", part_prior_power=0.5)
+    assert np.allclose(g._part_prior, 2.0 ** -0.5)
+    with pytest.raises(InputError, match="part_prior_power"):
+        L.LearnedGrounderConfig(part_prior_power=3.0)
 
 
 def test_class_weights_downweight_frequent_classes():

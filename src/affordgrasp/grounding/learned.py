@@ -410,8 +410,17 @@ class LearnedGrounderConfig:
     #: also give the grounding's per-pixel ``part_confidence`` (about 3 ms a frame): the ``ours``
     #: selector's ``confident_*`` options use it, and do nothing without it
     confidence_map: bool = False
+    #: the part step divides the asked category's part probabilities by the training's class
+    #: weights raised to this power (0 = off): trained with the rare classes' loss weighted up
+    #: (:func:`affordgrasp.grounding.train.class_weights`), the network leans towards a rare part
+    #: where two parts meet (a wine glass's stem weighs 2.8, its bowl 0.6, so the stem's mask runs
+    #: into the bowl and the foot); 1 undoes the weighting in full. Needs a checkpoint that records
+    #: its class weights (``meta["class_weights"]``)
+    part_prior_power: float = 0.0
 
     def __post_init__(self) -> None:
+        if not 0.0 <= float(self.part_prior_power) <= 2.0:
+            raise InputError(f"part_prior_power must be in [0, 2], got {self.part_prior_power}")
         if not 0.0 < float(self.label_share) <= 1.0:
             raise InputError(f"label_share must be in (0, 1], got {self.label_share}")
         if int(self.label_piece_px) < 0:
@@ -438,6 +447,13 @@ class LearnedGrounder:
         self.weights = str(DEFAULT_WEIGHTS if cfg.weights is None else cfg.weights)
         self.downsample = int(self.checkpoint.get("downsample", DOWNSAMPLE))
         self.threads = cfg.threads
+        self._part_prior: np.ndarray | None = None
+        if float(cfg.part_prior_power) > 0:
+            cw = (self.checkpoint.get("meta") or {}).get("class_weights")
+            if cw is None or len(cw) != len(CLASSES) or not np.all(np.asarray(cw, float) > 0):
+                raise InputError(f"part_prior_power needs grounder weights that record their class weights "
+                                 f"(meta['class_weights']); {self.weights} does not")
+            self._part_prior = np.asarray(cw, np.float64) ** -float(cfg.part_prior_power)
         self._cache: tuple[int, np.ndarray, np.ndarray, list[PerceivedObject]] | None = None
 
     # ------------------------------------------------------------------ network
@@ -551,6 +567,8 @@ class LearnedGrounder:
         if want_part not in by_norm:
             raise PartGroundingError(f"object {want!r} has no part {affordance.part!r}; its parts: {', '.join(parts)}")
         pp = probs[..., idx]
+        if self._part_prior is not None:  # undo (part of) the training's class weighting
+            pp = pp * self._part_prior[idx].astype(pp.dtype)
         pp = pp / np.maximum(pp.sum(-1, keepdims=True), 1e-8)
         j = parts.index(by_norm[want_part])
         is_part = np.argmax(pp, axis=-1) == j

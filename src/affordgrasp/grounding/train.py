@@ -341,11 +341,13 @@ def train(data: dict[str, np.ndarray], out_dir, cfg: TrainConfig, val: dict[str,
         torch.save({"epoch": epoch + 1, "model": net.state_dict(), "optimizer": opt.state_dict(),
                     "scheduler": sched.state_dict(), "history": history, "config": asdict(cfg)}, state_path)
         summary = {"config": asdict(cfg), "history": history, "train_scenes": n,
-                   "wall_seconds": time.perf_counter() - t_start, **(meta or {})}
+                   "wall_seconds": time.perf_counter() - t_start,
+                   "class_weights": [float(w) for w in weights], **(meta or {})}
         save_checkpoint(out / "model.pt", net, summary)
         (out / "training.json").write_text(json.dumps(summary, indent=2))
     return {"config": asdict(cfg), "history": history, "train_scenes": n,
-            "wall_seconds": time.perf_counter() - t_start, **(meta or {})}
+            "wall_seconds": time.perf_counter() - t_start,
+            "class_weights": [float(w) for w in weights], **(meta or {})}
 
 
 def _resume(state_path: Path, net, opt, sched, cfg: TrainConfig) -> tuple[int, list[dict[str, Any]], bool]:
