@@ -410,12 +410,9 @@ class LearnedGrounderConfig:
     #: also give the grounding's per-pixel ``part_confidence`` (about 3 ms a frame): the ``ours``
     #: selector's ``confident_*`` options use it, and do nothing without it
     confidence_map: bool = False
-    #: the part step divides the asked category's part probabilities by the training's class
-    #: weights raised to this power (0 = off): trained with the rare classes' loss weighted up
-    #: (:func:`affordgrasp.grounding.train.class_weights`), the network leans towards a rare part
-    #: where two parts meet (a wine glass's stem weighs 2.8, its bowl 0.6, so the stem's mask runs
-    #: into the bowl and the foot); 1 undoes the weighting in full. Needs a checkpoint that records
-    #: its class weights (``meta["class_weights"]``)
+    #: the part step divides the part probabilities by the training's class weights to this power
+    #: (0 = off; 1 undoes the weighting): trained with rare classes weighted up, the network leans to
+    #: a rare part where two parts meet (a stem 2.8, a bowl 0.6). Needs ``meta["class_weights"]``
     part_prior_power: float = 0.0
 
     def __post_init__(self) -> None:
@@ -448,11 +445,11 @@ class LearnedGrounder:
         self.downsample = int(self.checkpoint.get("downsample", DOWNSAMPLE))
         self.threads = cfg.threads
         self._part_prior: np.ndarray | None = None
+        cw = (self.checkpoint.get("meta") or {}).get("class_weights")
+        if float(cfg.part_prior_power) > 0 and (cw is None or len(cw) != len(CLASSES) or min(cw) <= 0):
+            raise InputError(f"part_prior_power needs grounder weights that record their class weights "
+                             f"(meta['class_weights']); {self.weights} does not")
         if float(cfg.part_prior_power) > 0:
-            cw = (self.checkpoint.get("meta") or {}).get("class_weights")
-            if cw is None or len(cw) != len(CLASSES) or not np.all(np.asarray(cw, float) > 0):
-                raise InputError(f"part_prior_power needs grounder weights that record their class weights "
-                                 f"(meta['class_weights']); {self.weights} does not")
             self._part_prior = np.asarray(cw, np.float64) ** -float(cfg.part_prior_power)
         self._cache: tuple[int, np.ndarray, np.ndarray, list[PerceivedObject]] | None = None
 
