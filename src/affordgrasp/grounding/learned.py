@@ -444,13 +444,11 @@ class LearnedGrounder:
         self.weights = str(DEFAULT_WEIGHTS if cfg.weights is None else cfg.weights)
         self.downsample = int(self.checkpoint.get("downsample", DOWNSAMPLE))
         self.threads = cfg.threads
-        self._part_prior: np.ndarray | None = None
-        cw = (self.checkpoint.get("meta") or {}).get("class_weights")
-        if float(cfg.part_prior_power) > 0 and (cw is None or len(cw) != len(CLASSES) or min(cw) <= 0):
+        power, cw = float(cfg.part_prior_power), (self.checkpoint.get("meta") or {}).get("class_weights")
+        if power > 0 and (cw is None or len(cw) != len(CLASSES) or min(cw) <= 0):
             raise InputError(f"part_prior_power needs grounder weights that record their class weights "
                              f"(meta['class_weights']); {self.weights} does not")
-        if float(cfg.part_prior_power) > 0:
-            self._part_prior = np.asarray(cw, np.float64) ** -float(cfg.part_prior_power)
+        self._part_prior = np.asarray(cw, np.float64) ** -power if power > 0 else None
         self._cache: tuple[int, np.ndarray, np.ndarray, list[PerceivedObject]] | None = None
 
     # ------------------------------------------------------------------ network

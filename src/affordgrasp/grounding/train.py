@@ -317,6 +317,12 @@ def train(data: dict[str, np.ndarray], out_dir, cfg: TrainConfig, val: dict[str,
             pw = 1.0 + (edge_w - 1.0) * part_edges(y).float()
             return (per_pixel(logits, y) * pw).sum() / (weights[y] * pw).sum()
     t_start = time.perf_counter() - sum(h.get("seconds", 0.0) for h in history)
+    recorded_weights = [float(w) for w in weights]  # the checkpoint records them (the grounder's part prior)
+
+    def summary_doc() -> dict[str, Any]:
+        return {"config": asdict(cfg), "history": history, "train_scenes": n,
+                "wall_seconds": time.perf_counter() - t_start, "class_weights": recorded_weights, **(meta or {})}
+
     for epoch in range(start, cfg.epochs):
         rng = np.random.default_rng([cfg.seed, epoch])
         batches = Batches(data, cfg, rng)
@@ -340,14 +346,10 @@ def train(data: dict[str, np.ndarray], out_dir, cfg: TrainConfig, val: dict[str,
         history.append(entry)
         torch.save({"epoch": epoch + 1, "model": net.state_dict(), "optimizer": opt.state_dict(),
                     "scheduler": sched.state_dict(), "history": history, "config": asdict(cfg)}, state_path)
-        summary = {"config": asdict(cfg), "history": history, "train_scenes": n,
-                   "wall_seconds": time.perf_counter() - t_start,
-                   "class_weights": [float(w) for w in weights], **(meta or {})}
+        summary = summary_doc()
         save_checkpoint(out / "model.pt", net, summary)
         (out / "training.json").write_text(json.dumps(summary, indent=2))
-    return {"config": asdict(cfg), "history": history, "train_scenes": n,
-            "wall_seconds": time.perf_counter() - t_start,
-            "class_weights": [float(w) for w in weights], **(meta or {})}
+    return summary_doc()
 
 
 def _resume(state_path: Path, net, opt, sched, cfg: TrainConfig) -> tuple[int, list[dict[str, Any]], bool]:
